@@ -1,0 +1,72 @@
+"""thomas-env: multi-agent driving environments scored with joint trajectory-prediction metrics.
+
+Public entry points (stable; tests pin them):
+
+* :func:`load_scenes` -- INTERACTION / Argoverse 2 / generated files to :class:`Scene` objects.
+* :func:`make_predictor`, :func:`register_predictor` -- the predictor registry.
+* :func:`parallel_env`, :func:`env`, :func:`single_agent_env` -- PettingZoo / Gymnasium envs.
+
+Heavy modules (env, torch predictors) import lazily.
+"""
+
+from __future__ import annotations
+
+from thomas_env.datatypes import JointPrediction, LaneGraph, Scene, Snapshot, Trajectory
+from thomas_env.errors import DataError, PredictorError, ThomasEnvError
+from thomas_env.predictor import (
+    Predictor,
+    list_predictors,
+    make_predictor,
+    predictor_from_function,
+    register_predictor,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DataError",
+    "JointPrediction",
+    "LaneGraph",
+    "Predictor",
+    "PredictorError",
+    "Scene",
+    "Snapshot",
+    "ThomasEnvError",
+    "Trajectory",
+    "env",
+    "list_predictors",
+    "load_scenes",
+    "make_predictor",
+    "parallel_env",
+    "predictor_from_function",
+    "register_predictor",
+    "single_agent_env",
+]
+
+
+def load_scenes(path=None, **kwargs):
+    """Load scenes from ``path`` (see :func:`thomas_env.data.load_scenes`)."""
+    from thomas_env.data import load_scenes as _load
+
+    return _load(path, **kwargs)
+
+
+def parallel_env(**cfg):
+    """PettingZoo ParallelEnv (see :mod:`thomas_env.env.parallel_env`)."""
+    from thomas_env.env.parallel_env import parallel_env as _pe
+
+    return _pe(**cfg)
+
+
+def env(**cfg):
+    """PettingZoo AEC env (see :mod:`thomas_env.env.parallel_env`)."""
+    from thomas_env.env.parallel_env import env as _env
+
+    return _env(**cfg)
+
+
+def single_agent_env(**cfg):
+    """Gymnasium single-agent env (see :mod:`thomas_env.env.wrappers`)."""
+    from thomas_env.env.wrappers import single_agent_env as _sae
+
+    return _sae(**cfg)

@@ -1,0 +1,90 @@
+"""``thomas-env`` command line (thin: parses, calls the library, prints).
+
+Each command group lives in :mod:`thomas_env.commands` and registers itself on :data:`app`.
+Errors of this package (:class:`~thomas_env.errors.ThomasEnvError`) are printed as one line on
+stderr with exit code 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+import typer
+
+from thomas_env.errors import ThomasEnvError
+
+app = typer.Typer(
+    name="thomas-env",
+    help="Evaluate joint multi-agent trajectory predictors on driving scenes.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+#: Command modules, each with ``register(app)``; order is the help order.
+COMMAND_MODULES = (
+    "thomas_env.commands.data",
+    "thomas_env.commands.score",
+    "thomas_env.commands.evaluate",
+    "thomas_env.commands.train",
+    "thomas_env.commands.render",
+    "thomas_env.commands.bench",
+)
+
+_state = {"debug": False}
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors."),
+) -> None:
+    _state["debug"] = debug or bool(os.environ.get("THOMAS_ENV_DEBUG"))
+
+
+def _register_all() -> None:
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:
+                continue
+            raise
+        mod.register(app)
+
+
+_register_all()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit code."""
+    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    try:
+        app(args=argv, standalone_mode=False)
+    except ThomasEnvError as e:
+        if debug or _state["debug"]:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except typer.Exit as e:
+        return int(e.exit_code or 0)
+    except SystemExit as e:
+        return int(e.code or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # click usage errors
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            e.show()
+            return 2
+        if isinstance(e, click.exceptions.Abort):
+            return 1
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,243 @@
+"""Predictor input (:class:`Snapshot`) and output (:class:`JointPrediction`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from thomas_env.datatypes.scene import DT, Agents, LaneGraph, Scene, Trajectory
+from thomas_env.errors import PredictorError
+
+#: Default prediction horizon: 3 s at 10 Hz (INTERACTION).
+FUTURE_STEPS = 30
+#: Default history: 1 s at 10 Hz (INTERACTION; the current step is the last one).
+HISTORY_STEPS = 10
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """What a predictor sees at one step: the past only, in the scene frame.
+
+    Attributes:
+        agents: metadata of the A agents (ids, types, sizes).
+        history: (A, H) states of the last ``H`` steps, the last one being the current time;
+            ``history.valid[:, -1]`` tells which agents are present now.
+        lanes: the lane graph.
+        tracks_to_predict: (A,) bool, the agents the caller needs forecasts for (a predictor may
+            forecast every agent; only these are scored).
+        interesting_agent: (A,) bool, the case's ego.
+        future_steps: number of future steps ``T`` to predict.
+        dt: step [s].
+        scene_id: provenance string for error messages.
+        step: index of the current step in the scene's log.
+    """
+
+    agents: Agents
+    history: Trajectory
+    lanes: LaneGraph
+    tracks_to_predict: np.ndarray
+    interesting_agent: np.ndarray
+    future_steps: int = FUTURE_STEPS
+    dt: float = DT
+    scene_id: str = ""
+    step: int = HISTORY_STEPS - 1
+
+    @property
+    def num_agents(self) -> int:
+        return self.agents.num_agents
+
+    @property
+    def history_steps(self) -> int:
+        return self.history.num_steps
+
+    @property
+    def current_xy(self) -> np.ndarray:
+        """(A, 2) positions at the current step [m]."""
+        return np.stack([self.history.x[:, -1], self.history.y[:, -1]], axis=-1)
+
+    @property
+    def current_yaw(self) -> np.ndarray:
+        """(A,) headings at the current step [rad]."""
+        return self.history.yaw[:, -1]
+
+    @property
+    def present(self) -> np.ndarray:
+        """(A,) bool, agents valid at the current step."""
+        return self.history.valid[:, -1]
+
+    @staticmethod
+    def from_scene(
+        scene: Scene,
+        step: int | None = None,
+        history_steps: int = HISTORY_STEPS,
+        future_steps: int = FUTURE_STEPS,
+    ) -> Snapshot:
+        """Cut the snapshot whose current step is ``step`` (default: the scene's current step).
+
+        Steps before the log's start are padded as invalid, so a snapshot always has
+        ``history_steps`` steps.
+        """
+        if step is None:
+            step = scene.current_step
+        start = step - history_steps + 1
+        traj = scene.trajectory
+        if start >= 0:
+            hist = traj.slice_time(start, step + 1)
+        else:
+            pad = -start
+            t0 = int(traj.timestamps_ms[0])
+            dt_ms = int(round(scene.dt * 1000))
+            ts = np.concatenate(
+                [t0 - dt_ms * np.arange(pad, 0, -1), traj.timestamps_ms[: step + 1]]
+            ).astype(np.int64)
+            head = traj.slice_time(0, step + 1)
+
+            def p(a, fill=0.0):
+                return np.concatenate(
+                    [np.full((a.shape[0], pad), fill, dtype=a.dtype), a], axis=1
+                )
+
+            hist = Trajectory(
+                x=p(head.x),
+                y=p(head.y),
+                yaw=p(head.yaw),
+                vx=p(head.vx),
+                vy=p(head.vy),
+                valid=p(head.valid, False),
+                timestamps_ms=ts,
+            )
+        return Snapshot(
+            agents=scene.agents,
+            history=hist,
+            lanes=scene.lanes,
+            tracks_to_predict=scene.tracks_to_predict,
+            interesting_agent=scene.interesting_agent,
+            future_steps=future_steps,
+            dt=scene.dt,
+            scene_id=scene.scene_id,
+            step=step,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class JointPrediction:
+    """A predictor's joint forecast for one snapshot.
+
+    Attributes:
+        trajectories: (L, A, T, 2) future positions [m] in the scene frame for L scene modes,
+            the A agents of the snapshot (same order) and T future steps (step 1 is ``dt``
+            after the current time). Agents with ``agent_valid`` False may hold anything finite.
+        probabilities: (L,) scene-mode probabilities, >= 0, summing to 1.
+        yaw: optional (L, A, T) headings [rad]; when absent, metrics that need headings
+            estimate them from positions (:func:`thomas_env.geometry.estimate_yaw`).
+        agent_valid: optional (A,) bool, False for agents the predictor did not forecast
+            (default: all True).
+        marginal_trajectories: optional (A, K, T, 2) per-agent modes before any joint pairing.
+        marginal_probabilities: optional (A, K) per-agent mode probabilities, each row summing
+            to 1.
+    """
+
+    trajectories: np.ndarray
+    probabilities: np.ndarray
+    yaw: np.ndarray | None = None
+    agent_valid: np.ndarray | None = None
+    marginal_trajectories: np.ndarray | None = None
+    marginal_probabilities: np.ndarray | None = None
+
+    @property
+    def num_modes(self) -> int:
+        return int(self.trajectories.shape[0])
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.trajectories.shape[1])
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.trajectories.shape[2])
+
+    @property
+    def valid_agents(self) -> np.ndarray:
+        """(A,) bool mask of forecast agents."""
+        if self.agent_valid is None:
+            return np.ones(self.num_agents, dtype=bool)
+        return self.agent_valid
+
+    def sorted_by_probability(self) -> JointPrediction:
+        """Modes reordered by decreasing probability (stable)."""
+        order = np.argsort(-self.probabilities, kind="stable")
+        return JointPrediction(
+            trajectories=self.trajectories[order],
+            probabilities=self.probabilities[order],
+            yaw=None if self.yaw is None else self.yaw[order],
+            agent_valid=self.agent_valid,
+            marginal_trajectories=self.marginal_trajectories,
+            marginal_probabilities=self.marginal_probabilities,
+        )
+
+    def validate(
+        self,
+        num_agents: int | None = None,
+        future_steps: int | None = None,
+        *,
+        predictor: str | None = None,
+        case: object = None,
+        step: object = None,
+        atol: float = 1e-4,
+    ) -> None:
+        """Check the contract; raise :class:`PredictorError` naming predictor, case and field.
+
+        Args:
+            num_agents: expected A (the snapshot's), or None to skip.
+            future_steps: expected T, or None to skip.
+            predictor, case, step: context for the error message.
+            atol: tolerance on probabilities summing to one.
+        """
+
+        def fail(msg: str, fld: str) -> None:
+            raise PredictorError(msg, predictor=predictor, case=case, step=step, field=fld)
+
+        tr = self.trajectories
+        if not isinstance(tr, np.ndarray) or tr.ndim != 4 or tr.shape[-1] != 2:
+            fail(f"expected an (L, A, T, 2) array, got shape {np.shape(tr)}", "trajectories")
+        n_l, n_a, n_t, _ = tr.shape
+        if n_l < 1:
+            fail("at least one mode is needed", "trajectories")
+        if num_agents is not None and n_a != num_agents:
+            fail(f"has {n_a} agents, the snapshot has {num_agents}", "trajectories")
+        if future_steps is not None and n_t != future_steps:
+            fail(f"has {n_t} future steps, {future_steps} were asked for", "trajectories")
+        valid = self.valid_agents
+        if valid.shape != (n_a,) or valid.dtype != np.bool_:
+            fail(f"expected an ({n_a},) bool mask", "agent_valid")
+        if not np.isfinite(tr[:, valid]).all():
+            fail("contains NaN or inf", "trajectories")
+        pr = np.asarray(self.probabilities)
+        if pr.shape != (n_l,):
+            fail(f"expected shape ({n_l},), got {pr.shape}", "probabilities")
+        if not np.isfinite(pr).all() or (pr < 0).any():
+            fail("must be finite and non-negative", "probabilities")
+        if abs(float(pr.sum()) - 1.0) > atol:
+            fail(f"sum to {float(pr.sum()):.6f}, not 1", "probabilities")
+        if self.yaw is not None:
+            if np.shape(self.yaw) != (n_l, n_a, n_t):
+                fail(f"expected shape {(n_l, n_a, n_t)}, got {np.shape(self.yaw)}", "yaw")
+            if not np.isfinite(self.yaw[:, valid]).all():
+                fail("contains NaN or inf", "yaw")
+        if self.marginal_trajectories is not None:
+            mt = self.marginal_trajectories
+            if mt.ndim != 4 or mt.shape[0] != n_a or mt.shape[2] != n_t or mt.shape[3] != 2:
+                fail(f"expected (A={n_a}, K, T={n_t}, 2), got {mt.shape}", "marginal_trajectories")
+            if not np.isfinite(mt[valid]).all():
+                fail("contains NaN or inf", "marginal_trajectories")
+            mp = self.marginal_probabilities
+            if mp is None:
+                fail("marginal trajectories need per-agent probabilities", "marginal_probabilities")
+            if np.shape(mp) != mt.shape[:2]:
+                fail(f"expected shape {mt.shape[:2]}, got {np.shape(mp)}", "marginal_probabilities")
+            sums = np.asarray(mp)[valid].sum(axis=1)
+            if not np.isfinite(mp).all() or (np.asarray(mp) < 0).any():
+                fail("must be finite and non-negative", "marginal_probabilities")
+            if sums.size and np.abs(sums - 1.0).max() > atol:
+                fail("rows must sum to 1", "marginal_probabilities")

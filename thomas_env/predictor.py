@@ -1,0 +1,202 @@
+"""Predictor plugin API: base class, function factory, versioned registry, entry points.
+
+A predictor turns a :class:`~thomas_env.datatypes.Snapshot` (every agent's history in the scene
+frame, the lane graph, agent types and the agents to predict) into a
+:class:`~thomas_env.datatypes.JointPrediction`. Ids are versioned strings (``thomas-v0``) bound
+to lazy ``"module:attr"`` entry points, as Gymnasium registers environments::
+
+    import thomas_env
+    thomas_env.register_predictor("my-pred-v0", entry_point="my_pkg.pred:MyPredictor")
+    p = thomas_env.make_predictor("my-pred-v0", horizon=30)
+
+Third-party packages can also declare, in their own ``pyproject.toml``::
+
+    [project.entry-points."thomas_env.predictors"]
+    my-pred-v0 = "my_pkg.pred:MyPredictor"
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+
+from thomas_env.datatypes import JointPrediction, Snapshot
+from thomas_env.errors import ConfigError, PredictorError
+
+ENTRY_POINT_GROUP = "thomas_env.predictors"
+_ID_RE = re.compile(r"^(?:[\w.-]+/)?[A-Za-z0-9][\w.-]*-v\d+$")
+
+
+class Predictor:
+    """Base class of predictor plugins.
+
+    Subclasses implement :meth:`predict`; :meth:`predict_batch` defaults to a loop and should be
+    overridden by models that can batch scenes. ``name`` is set by :func:`make_predictor` to the
+    registered id and is used in error messages.
+
+    Attributes:
+        name: id used in reports and errors.
+        num_modes: number of joint scene modes L the predictor returns.
+    """
+
+    name: str = "predictor"
+    num_modes: int = 1
+
+    def predict(self, snapshot: Snapshot) -> JointPrediction:
+        """Forecast the joint future of ``snapshot``'s agents.
+
+        Returns:
+            JointPrediction with trajectories (L, A, T, 2) [m] in the scene frame, where A is
+            ``snapshot.num_agents`` (same order) and T is ``snapshot.future_steps``.
+        """
+        raise NotImplementedError
+
+    def predict_batch(self, snapshots: Sequence[Snapshot]) -> list[JointPrediction]:
+        """Forecast many snapshots; one :class:`JointPrediction` per snapshot, in order."""
+        return [self.predict(s) for s in snapshots]
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}>"
+
+
+class FunctionPredictor(Predictor):
+    """A predictor made from a plain function ``fn(snapshot) -> JointPrediction``."""
+
+    def __init__(self, fn: Callable[[Snapshot], JointPrediction], name: str | None = None,
+                 num_modes: int = 1) -> None:
+        self._fn = fn
+        self.name = name or getattr(fn, "__name__", "function")
+        self.num_modes = num_modes
+
+    def predict(self, snapshot: Snapshot) -> JointPrediction:
+        return self._fn(snapshot)
+
+
+def predictor_from_function(
+    fn: Callable[[Snapshot], JointPrediction], name: str | None = None, num_modes: int = 1
+) -> Predictor:
+    """Wrap ``fn(snapshot) -> JointPrediction`` as a :class:`Predictor`."""
+    return FunctionPredictor(fn, name=name, num_modes=num_modes)
+
+
+@dataclass
+class PredictorSpec:
+    """A registered predictor: id, lazy entry point and default kwargs."""
+
+    id: str
+    entry_point: str | Callable[..., Predictor]
+    kwargs: dict = field(default_factory=dict)
+    description: str = ""
+
+    def load(self) -> Callable[..., Predictor]:
+        if callable(self.entry_point):
+            return self.entry_point
+        mod_name, _, attr = self.entry_point.partition(":")
+        if not attr:
+            raise ConfigError(
+                f"entry point {self.entry_point!r} of {self.id!r} must be 'module:attr'"
+            )
+        try:
+            mod = importlib.import_module(mod_name)
+        except ImportError as e:
+            raise ConfigError(f"cannot import {mod_name!r} for predictor {self.id!r}: {e}") from e
+        try:
+            return getattr(mod, attr)
+        except AttributeError as e:
+            raise ConfigError(f"{mod_name!r} has no attribute {attr!r} ({self.id!r})") from e
+
+
+registry: dict[str, PredictorSpec] = {}
+_entry_points_loaded = False
+
+#: Built-in predictors, registered idempotently at import.
+BUILTINS: dict[str, tuple[str, str]] = {
+    "constant-velocity-v0": (
+        "predictors.constant_velocity:ConstantVelocityPredictor",
+        "constant velocity from the last observed velocity (1 mode)",
+    ),
+}
+
+
+def register_predictor(
+    id: str,
+    entry_point: str | Callable[..., Predictor],
+    *,
+    description: str = "",
+    override: bool = False,
+    **kwargs,
+) -> None:
+    """Register ``id`` (``name-vN``) bound to ``entry_point`` (``"module:attr"`` or a callable).
+
+    Re-registering the same id with the same entry point is a no-op (idempotent); a different
+    entry point needs ``override=True``.
+    """
+    if not _ID_RE.match(id):
+        raise ConfigError(f"predictor id {id!r} must look like 'name-v0' (versioned)")
+    old = registry.get(id)
+    if old is not None and not override:
+        if old.entry_point == entry_point and old.kwargs == kwargs:
+            return
+        raise ConfigError(
+            f"predictor {id!r} is already registered to {old.entry_point!r}; pass override=True"
+        )
+    registry[id] = PredictorSpec(id, entry_point, dict(kwargs), description)
+
+
+def _load_entry_points() -> None:
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name not in registry:
+            register_predictor(ep.name, ep.value, description=f"plugin from {ep.value}")
+
+
+def refresh_entry_points() -> None:
+    """Re-scan installed packages for ``thomas_env.predictors`` entry points."""
+    global _entry_points_loaded
+    _entry_points_loaded = False
+    _load_entry_points()
+
+
+def list_predictors() -> list[str]:
+    """Every registered id, built-ins and discovered plugins, sorted."""
+    _load_entry_points()
+    return sorted(registry)
+
+
+def make_predictor(id: str, **kwargs) -> Predictor:
+    """Instantiate the predictor registered as ``id`` with ``kwargs`` over its defaults."""
+    _load_entry_points()
+    spec = registry.get(id)
+    if spec is None:
+        known = ", ".join(sorted(registry))
+        raise ConfigError(f"unknown predictor {id!r}; registered: {known}")
+    ctor = spec.load()
+    obj = ctor(**{**spec.kwargs, **kwargs})
+    if not isinstance(obj, Predictor):
+        if callable(obj) and not hasattr(obj, "predict"):
+            obj = FunctionPredictor(obj, name=id)
+        elif not hasattr(obj, "predict"):
+            raise PredictorError(
+                f"entry point returned {type(obj).__name__}, which has no predict()",
+                predictor=id,
+            )
+    try:
+        obj.name = id
+    except AttributeError:
+        pass
+    return obj
+
+
+def register_builtins() -> None:
+    """Register the built-in predictors (safe to call more than once)."""
+    for pid, (ep, desc) in BUILTINS.items():
+        register_predictor(pid, ep, description=desc)
+
+
+register_builtins()

@@ -1,0 +1,1 @@
+"""thomas_env/viz."""
