@@ -25,6 +25,7 @@ app = typer.Typer(
 
 #: Command modules, each with ``register(app)``; order is the help order.
 COMMAND_MODULES = (
+    "thomas_env.commands.generate",
     "thomas_env.commands.data",
     "thomas_env.commands.score",
     "thomas_env.commands.evaluate",
