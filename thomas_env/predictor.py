@@ -118,6 +118,10 @@ BUILTINS: dict[str, tuple[str, str]] = {
         "predictors.constant_velocity:ConstantVelocityPredictor",
         "constant velocity from the last observed velocity (1 mode)",
     ),
+    "kinematic-ctra-v0": (
+        "predictors.kinematic:CTRAPredictor",
+        "constant turn rate and acceleration, modes from a small set of accelerations/yaw rates",
+    ),
 }
 
 

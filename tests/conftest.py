@@ -1,0 +1,42 @@
+"""Shared fixtures. Data from ../shared/data is optional: tests needing it skip cleanly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+AV2_SCENARIO = SHARED_DATA / "av2" / "forecasting_scenarios" / "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
+INTERACTION_TRACKS = SHARED_DATA / "interaction" / "tracks" / "TestScenarioForScripts_vehicle_tracks_000.csv"
+INTERACTION_MAP = SHARED_DATA / "interaction" / "maps" / "TestScenarioForScripts.osm"
+
+
+def need(path: Path) -> Path:
+    """Return ``path`` or skip the test with the reason that the shared data is absent."""
+    if not path.exists():
+        pytest.skip(f"shared test data not found at {path} (expected ../shared/data beside the repo)")
+    return path
+
+
+@pytest.fixture
+def av2_scenario_dir() -> Path:
+    return need(AV2_SCENARIO)
+
+
+@pytest.fixture
+def interaction_tracks() -> Path:
+    return need(INTERACTION_TRACKS)
+
+
+@pytest.fixture
+def interaction_map() -> Path:
+    return need(INTERACTION_MAP)
+
+
+@pytest.fixture
+def scene():
+    from thomas_env.testing.synthetic import synthetic_scene
+
+    return synthetic_scene(num_agents=8, seed=0)
