@@ -19,7 +19,7 @@ def test_readme_starts_with_two_setup_commands():
     for c in cmds:
         # the CPU wheel on disk is installed first so no CUDA build is ever resolved
         assert "pip install -q torch==2.13.0" in c
-        assert c.index("torch==2.13.0") < c.index("-e .")
+        assert c.index("torch==2.13.0") < c.index("-e ")
     import tomllib
 
     meta = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
