@@ -76,7 +76,8 @@ def synthetic_scene(
     """A reproducible multi-agent scene on :func:`straight_lanes`.
 
     Agents are spread along the lanes 12 m apart or more, with speeds 5..25 m/s and constant
-    accelerations in [-2, 1] m/s^2; agent 1 (if present) changes to the next lane. With
+    accelerations in [-2, 1] m/s^2; agent 1 (if present) changes to the next lane when that
+    lane is free; followers never catch up with their leader (no two agents overlap). With
     ``late_entry``, the last agent appears only after the history (it is not predictable).
     All agents but the late one are ``tracks_to_predict``; agent 0 is the ``interesting_agent``.
     """
@@ -96,16 +97,33 @@ def synthetic_scene(
     v0 = rng.uniform(5.0, 25.0, size=a)
     acc = rng.uniform(-2.0, 1.0, size=a)
     acc[0] = 0.0
-    v = np.maximum(v0[:, None] + acc[:, None] * t[None], 0.0)
-    x = x0[:, None] + np.concatenate(
-        [np.zeros((a, 1)), np.cumsum(0.5 * (v[:, 1:] + v[:, :-1]) * dt, axis=1)], axis=1
-    )
+
+    def roll(v0, acc):
+        v = np.maximum(v0[:, None] + acc[:, None] * t[None], 0.0)
+        return x0[:, None] + np.concatenate(
+            [np.zeros((a, 1)), np.cumsum(0.5 * (v[:, 1:] + v[:, :-1]) * dt, axis=1)], axis=1
+        )
+
+    # followers that would catch up with their leader copy its speed profile, so no two
+    # agents of one lane ever overlap (the lane changer, agent 1, is handled the same way)
+    x = roll(v0, acc)
+    for lane in range(num_lanes):
+        order = [i for i in np.argsort(-x0) if lane_of[i] == lane]
+        for lead, fol in zip(order[:-1], order[1:]):
+            if np.min(x[lead] - x[fol]) < 10.0:
+                v0[fol], acc[fol] = v0[lead], acc[lead]
+                x = roll(v0, acc)
     y = (lane_of[:, None] + 0.5) * 3.5 + np.zeros_like(x)
     if a > 1:
         # smooth lane change of agent 1 over steps 5..35 (cosine profile)
         tgt = 1.0 if lane_of[1] + 1 < num_lanes else -1.0
         s = np.clip((np.arange(num_steps) - 5) / 30.0, 0, 1)
-        y[1] += tgt * 3.5 * 0.5 * (1 - np.cos(np.pi * s))
+        dy = tgt * 3.5 * 0.5 * (1 - np.cos(np.pi * s))
+        tgt_lane = lane_of[1] + int(tgt)
+        others = [i for i in range(a) if i != 1 and lane_of[i] in (lane_of[1], tgt_lane)]
+        # keep the lane change only when it cannot bring agent 1 near anyone
+        if all(np.min(np.abs(x[i] - x[1])) > 10.0 for i in others if lane_of[i] == tgt_lane):
+            y[1] += dy
     vx = np.gradient(x, dt, axis=1)
     vy = np.gradient(y, dt, axis=1)
     yaw = np.arctan2(vy, np.maximum(vx, 1e-6))

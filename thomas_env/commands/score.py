@@ -1,0 +1,54 @@
+"""``thomas-env score``: score an INTERPRET multi-agent submission against ground truth."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("score")
+    def score(
+        submission: str = typer.Option(
+            ..., "--submission", help="Directory or .zip of <scenario>_sub.csv files."
+        ),
+        ground_truth: str = typer.Option(
+            ..., "--ground-truth", help="Directory of ground-truth case files (<scenario>_val.csv)."
+        ),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+        allow_missing: bool = typer.Option(
+            False, "--allow-missing", help="Count agents with missing rows as misses."
+        ),
+        k: int = typer.Option(6, "--k", help="Modes to score (the first k of the file)."),
+        collision: str = typer.Option(
+            "circles", "--collision", help="Collision kernel: circles (INTERPRET) or boxes."
+        ),
+        miss_speed: str = typer.Option(
+            "own", "--miss-speed", help="Speed for the miss threshold: own (default) or ego."
+        ),
+    ) -> None:
+        """Leaderboard metrics of an INTERPRET submission, overall and per scenario.
+
+        Rates are fractions. The ego (interesting_agent) is excluded from every metric but
+        EgoCollisionRate.
+        """
+        from thomas_env.evaluation.submission import format_score, score_submission
+        from thomas_env.metrics import MetricConfig
+
+        cfg = MetricConfig(collision=collision, miss_speed=miss_speed)
+        result = score_submission(
+            submission,
+            ground_truth,
+            k=k,
+            allow_missing=allow_missing,
+            config=cfg,
+            progress=lambda m: print(m, file=sys.stderr, flush=True),
+        )
+        if json_out:
+            for n in result.notes:
+                print(f"note: {n}", file=sys.stderr)
+            typer.echo(json.dumps(result.to_dict()))
+        else:
+            typer.echo(format_score(result))

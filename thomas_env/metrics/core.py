@@ -1,0 +1,369 @@
+"""Metric functions, the name -> metric registry, :func:`compute_metrics` and :func:`aggregate`.
+
+Definitions (``/work/shared/docs/METRICS.md``): per case, ``n`` runs over the scored agents,
+``k`` over the first ``MetricConfig.k`` valid mode slots, ``t`` over the valid future steps.
+
+* marginal: minADE = mean_n min_k mean_t err; minFDE = mean_n min_k err_T;
+  MR = mean_n min_k miss.
+* joint: minSADE = min_k mean_{n,t} err; minSFDE = min_k mean_n err_T;
+  SMR = min_k (missed agents in k) / N; SCR = (modes with a collision between two scored
+  agents) / K; cSMR = SMR over the collision-free modes (1 if none);
+  EgoCollisionRate = 1 if every mode has a collision between the ego's ground truth and a
+  scored agent's prediction.
+
+All rates are fractions. SCR divides by the number of valid modes of the case (the official
+scorer always divides by 6; the two agree when 6 modes are given) and its note says which K
+were used. SCR, cSMR and EgoCollisionRate use ``MetricConfig.collision`` and name it in their
+note. A case without scored agents or without a valid mode is invalid for every metric; a case
+without an ego (or whose ego has no valid future step) is invalid for EgoCollisionRate.
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Callable, Mapping
+
+import numpy as np
+
+from thomas_env.errors import ConfigError
+from thomas_env.geometry.collision import colliding_pairs
+from thomas_env.geometry.yaw import estimate_yaw
+from thomas_env.metrics.inputs import MetricConfig, MetricInputs, MetricValue
+from thomas_env.metrics.miss import miss as miss_test
+
+MetricFn = Callable[[MetricInputs, MetricConfig], MetricValue]
+
+#: name -> function(inputs, config) -> MetricValue
+METRICS: dict[str, MetricFn] = {}
+
+#: shared intermediates per inputs object (freed with it, or at the end of compute_metrics)
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def register_metric(name: str, fn: MetricFn) -> None:
+    """Add (or replace) metric ``name``; ``fn(inputs, config) -> MetricValue``."""
+    METRICS[str(name)] = fn
+
+
+def _memo(inputs: MetricInputs, key: tuple, make: Callable[[], object]):
+    d = _CACHE.setdefault(inputs, {})
+    if key not in d:
+        d[key] = make()
+    return d[key]
+
+
+# ---------------------------------------------------------------- intermediates
+
+
+def _modes(inputs: MetricInputs, config: MetricConfig) -> tuple[int, np.ndarray]:
+    """(Kc, (B, Kc) bool): modes used and their validity."""
+    kc = min(config.k, inputs.num_modes)
+    return kc, np.asarray(inputs.mode_valid[:, :kc], bool)
+
+
+def _scored(inputs: MetricInputs) -> np.ndarray:
+    """(B, N) bool, scored agents: target and valid at the final step."""
+    return inputs.target & inputs.gt_valid[:, :, -1]
+
+
+def _err(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
+    """(B, Kc, N, T) displacement errors [m]."""
+    kc, _ = _modes(inputs, config)
+
+    def make():
+        d = inputs.pred_xy[:, :kc] - inputs.gt_xy[:, None].astype(inputs.pred_xy.dtype)
+        return np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+
+    return _memo(inputs, ("err", kc), make)
+
+
+def _misses(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
+    """(B, Kc, N) bool, miss per mode and agent (agents without a forecast always miss)."""
+    kc, _ = _modes(inputs, config)
+
+    def make():
+        gt_t = inputs.gt_xy[:, :, -1]
+        speed = np.hypot(inputs.gt_vel[:, :, -1, 0], inputs.gt_vel[:, :, -1, 1])  # (B, N)
+        if config.miss_speed == "ego":
+            ego_ok = inputs.ego & inputs.gt_valid[:, :, -1]
+            has = ego_ok.any(axis=1)
+            ego_speed = np.where(ego_ok, speed, 0.0).sum(axis=1) / np.maximum(ego_ok.sum(1), 1)
+            speed = np.where(has[:, None], ego_speed[:, None], speed)
+        m = miss_test(
+            config.miss,
+            inputs.pred_xy[:, :kc, :, -1],
+            gt_t[:, None],
+            inputs.gt_yaw[:, None, :, -1],
+            speed[:, None],
+        )
+        return m | ~inputs.forecast[:, None]
+
+    return _memo(inputs, ("miss", kc, config.miss, config.miss_speed), make)
+
+
+def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray, np.ndarray]:
+    """((B, Kc) bool cross collision among scored agents, (B, Kc) bool ego collision)."""
+    kc, _ = _modes(inputs, config)
+    key = (
+        "coll",
+        kc,
+        config.collision,
+        config.unsized_rule,
+        config.unsized_length,
+        config.unsized_width,
+        config.yaw_min_speed,
+        config.dt,
+    )
+
+    def make():
+        b, _, n, t, _ = inputs.pred_xy.shape
+        scored = _scored(inputs) & inputs.forecast
+        ego = inputs.ego & inputs.gt_valid.any(-1)
+        sized = np.asarray(inputs.size_valid, bool)
+        dtype = inputs.pred_xy.dtype
+        length = np.where(sized, inputs.length, config.unsized_length).astype(dtype)
+        width = np.where(sized, inputs.width, config.unsized_width).astype(dtype)
+        part = sized | (config.unsized_rule == "nominal")
+        scored_c = scored & part
+        ego_c = ego & part
+        if inputs.pred_yaw is not None:
+            yaw = inputs.pred_yaw[:, :kc]
+        else:
+            yaw = estimate_yaw(
+                inputs.pred_xy[:, :kc],
+                np.broadcast_to(inputs.current_yaw[:, None], (b, kc, n)),
+                np.broadcast_to(inputs.current_xy[:, None], (b, kc, n, 2)),
+                dt=config.dt,
+                min_speed=config.yaw_min_speed,
+            )
+        xy = inputs.pred_xy[:, :kc]
+        if ego_c.any():
+            # the ego takes part with its logged future in every mode
+            e = ego_c[:, None, :, None]
+            xy = np.where(e[..., None], inputs.gt_xy[:, None].astype(dtype), xy)
+            yaw = np.where(e, inputs.gt_yaw[:, None].astype(yaw.dtype), yaw)
+        valid = (scored_c[:, :, None] & np.ones((1, 1, t), bool)) | (
+            ego_c[:, :, None] & inputs.gt_valid
+        )
+        pm = (scored_c[:, :, None] & scored_c[:, None, :]) | (
+            ego_c[:, :, None] & scored_c[:, None, :]
+        )
+        bb, kk, ii, jj = colliding_pairs(
+            xy,
+            yaw,
+            length,
+            width,
+            valid[:, None],
+            pm,
+            kernel=config.collision,
+            chunk_cases=config.chunk_cases,
+        )
+        cross = np.zeros((b, kc), bool)
+        egoc = np.zeros((b, kc), bool)
+        both = scored_c[bb, ii] & scored_c[bb, jj]
+        cross[bb[both], kk[both]] = True
+        with_ego = ego_c[bb, ii] | ego_c[bb, jj]
+        egoc[bb[with_ego], kk[with_ego]] = True
+        return cross, egoc
+
+    return _memo(inputs, key, make)
+
+
+def _base_valid(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
+    _, mv = _modes(inputs, config)
+    return _scored(inputs).any(axis=1) & mv.any(axis=1)
+
+
+def _min_over_modes(per_mode: np.ndarray, mv: np.ndarray) -> np.ndarray:
+    """Min over the mode axis 1 of (B, Kc, ...) ignoring invalid modes (inf if none)."""
+    m = mv.reshape(mv.shape + (1,) * (per_mode.ndim - 2))
+    return np.where(m, per_mode, np.inf).min(axis=1)
+
+
+def _finish(value: np.ndarray, valid: np.ndarray, note: str = "") -> MetricValue:
+    v = np.where(valid, value, 0.0).astype(np.float64)
+    return MetricValue(value=v, valid=np.asarray(valid, bool), note=note)
+
+
+# ---------------------------------------------------------------- marginal
+
+
+def min_ade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """minADE_K: mean over scored agents of the best mode's mean error over valid steps [m]."""
+    _, mv = _modes(inputs, config)
+    agents = _scored(inputs) & inputs.forecast
+    step = inputs.gt_valid & agents[:, :, None]  # (B, N, T)
+    cnt = step.sum(-1)
+    ade = (_err(inputs, config) * step[:, None]).sum(-1) / np.maximum(cnt, 1)[:, None]
+    best = _min_over_modes(ade, mv)  # (B, N)
+    na = agents.sum(1)
+    val = np.where(agents, best, 0.0).sum(1) / np.maximum(na, 1)
+    return _finish(val, _base_valid(inputs, config) & (na > 0))
+
+
+def min_fde(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """minFDE_K: mean over scored agents of the best mode's final error [m]."""
+    _, mv = _modes(inputs, config)
+    agents = _scored(inputs) & inputs.forecast
+    best = _min_over_modes(_err(inputs, config)[..., -1], mv)
+    na = agents.sum(1)
+    val = np.where(agents, best, 0.0).sum(1) / np.maximum(na, 1)
+    return _finish(val, _base_valid(inputs, config) & (na > 0))
+
+
+def miss_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """MR_K: fraction of scored agents missed by every mode."""
+    _, mv = _modes(inputs, config)
+    agents = _scored(inputs)
+    m = _misses(inputs, config)
+    hit_any = (~m & mv[:, :, None]).any(axis=1)  # (B, N)
+    na = agents.sum(1)
+    val = (agents & ~hit_any).sum(1) / np.maximum(na, 1)
+    return _finish(val, _base_valid(inputs, config), f"miss={config.miss}")
+
+
+# ---------------------------------------------------------------- joint
+
+
+def _smr_per_mode(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
+    agents = _scored(inputs)
+    m = _misses(inputs, config) & agents[:, None]
+    return m.sum(-1) / np.maximum(agents.sum(1), 1)[:, None]  # (B, Kc)
+
+
+def min_sade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """minSADE_K [minJointADE]: best mode's mean error over scored agents and valid steps [m]."""
+    _, mv = _modes(inputs, config)
+    agents = _scored(inputs) & inputs.forecast
+    step = inputs.gt_valid & agents[:, :, None]
+    cnt = step.sum((1, 2))
+    per = (_err(inputs, config) * step[:, None]).sum((2, 3)) / np.maximum(cnt, 1)[:, None]
+    return _finish(
+        _min_over_modes(per, mv), _base_valid(inputs, config) & (agents.sum(1) > 0)
+    )
+
+
+def min_sfde(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """minSFDE_K [minJointFDE]: best mode's mean final error over scored agents [m]."""
+    _, mv = _modes(inputs, config)
+    agents = _scored(inputs) & inputs.forecast
+    na = agents.sum(1)
+    per = (_err(inputs, config)[..., -1] * agents[:, None]).sum(-1) / np.maximum(na, 1)[:, None]
+    return _finish(_min_over_modes(per, mv), _base_valid(inputs, config) & (na > 0))
+
+
+def scene_miss_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """SMR_K [minJointMR]: min over modes of the fraction of scored agents missed."""
+    _, mv = _modes(inputs, config)
+    val = _min_over_modes(_smr_per_mode(inputs, config), mv)
+    return _finish(val, _base_valid(inputs, config), f"miss={config.miss}")
+
+
+def _k_note(mv: np.ndarray, valid: np.ndarray) -> str:
+    ks = sorted({int(x) for x in mv.sum(1)[valid]})
+    if not ks or ks == [6]:
+        return "divided by K=6"
+    return (
+        f"divided by the case's number of modes K={','.join(map(str, ks))} "
+        "(the official scorer divides by 6)"
+    )
+
+
+def scene_collision_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """SCR [CrossCollisionRate]: fraction of modes with a collision between two scored agents."""
+    _, mv = _modes(inputs, config)
+    cross, _ = _collisions(inputs, config)
+    val = (cross & mv).sum(1) / np.maximum(mv.sum(1), 1)
+    valid = _base_valid(inputs, config)
+    return _finish(val, valid, f"kernel={config.collision}; {_k_note(mv, valid)}")
+
+
+def consistent_smr(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """cSMR [ConsistentMinJointMR]: SMR over collision-free modes; 1 if every mode collides."""
+    _, mv = _modes(inputs, config)
+    cross, _ = _collisions(inputs, config)
+    val = _min_over_modes(_smr_per_mode(inputs, config), mv & ~cross)
+    val = np.where(np.isinf(val), 1.0, val)
+    return _finish(
+        val, _base_valid(inputs, config), f"kernel={config.collision}; miss={config.miss}"
+    )
+
+
+def ego_collision_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
+    """EgoCollisionRate: 1 if in every mode the ego's logged future hits a scored prediction."""
+    _, mv = _modes(inputs, config)
+    _, egoc = _collisions(inputs, config)
+    val = (egoc | ~mv).all(1).astype(np.float64)
+    has_ego = (inputs.ego & inputs.gt_valid.any(-1)).any(1)
+    return _finish(val, _base_valid(inputs, config) & has_ego, f"kernel={config.collision}")
+
+
+for _name, _fn in (
+    ("minADE", min_ade),
+    ("minFDE", min_fde),
+    ("MR", miss_rate),
+    ("minSADE", min_sade),
+    ("minSFDE", min_sfde),
+    ("SMR", scene_miss_rate),
+    ("SCR", scene_collision_rate),
+    ("cSMR", consistent_smr),
+    ("EgoCollisionRate", ego_collision_rate),
+):
+    register_metric(_name, _fn)
+
+#: the built-in metric names, in table order
+BUILTIN_METRICS = tuple(METRICS)
+
+
+def compute_metrics(
+    inputs: MetricInputs, config: MetricConfig | None = None
+) -> dict[str, MetricValue]:
+    """Compute the metrics ``config.metrics`` (default: every registered one).
+
+    Args:
+        inputs: batched cases (:func:`thomas_env.metrics.build_inputs`).
+        config: protocol options; default :class:`MetricConfig` ().
+
+    Returns:
+        name -> MetricValue with per-case ``value`` (B,) float64 and ``valid`` (B,) bool.
+
+    Raises:
+        ConfigError: an unknown metric name.
+    """
+    config = MetricConfig() if config is None else config
+    names = tuple(METRICS) if config.metrics is None else tuple(config.metrics)
+    unknown = [n for n in names if n not in METRICS]
+    if unknown:
+        raise ConfigError(f"unknown metric(s) {unknown}; registered: {', '.join(METRICS)}")
+    try:
+        return {n: METRICS[n](inputs, config) for n in names}
+    finally:
+        _CACHE.pop(inputs, None)
+
+
+def aggregate(results: Mapping[str, MetricValue]) -> dict[str, float]:
+    """Average each metric over its valid cases (NaN if none).
+
+    Adds ``cases``: the number of cases valid for at least one of the metrics.
+    """
+    out: dict[str, float] = {}
+    union = None
+    for name, mv in results.items():
+        out[name] = mv.mean()
+        union = mv.valid.copy() if union is None else union | mv.valid
+    out["cases"] = int(union.sum()) if union is not None else 0
+    return out
+
+
+def concat_values(parts: list[dict[str, MetricValue]]) -> dict[str, MetricValue]:
+    """Concatenate per-chunk results (same metric names) along the case axis."""
+    if not parts:
+        return {}
+    out = {}
+    for name in parts[0]:
+        out[name] = MetricValue(
+            value=np.concatenate([p[name].value for p in parts]),
+            valid=np.concatenate([p[name].valid for p in parts]),
+            note=parts[-1][name].note,
+        )
+    return out
