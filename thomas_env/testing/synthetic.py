@@ -109,7 +109,7 @@ def synthetic_scene(
     x = roll(v0, acc)
     for lane in range(num_lanes):
         order = [i for i in np.argsort(-x0) if lane_of[i] == lane]
-        for lead, fol in zip(order[:-1], order[1:]):
+        for lead, fol in zip(order[:-1], order[1:], strict=True):
             if np.min(x[lead] - x[fol]) < 10.0:
                 v0[fol], acc[fol] = v0[lead], acc[lead]
                 x = roll(v0, acc)
