@@ -1,1 +1,321 @@
-"""thomas_env/data."""
+"""Scene data layer: INTERACTION v1.2 / Argoverse 2 / generated files to :class:`Scene` objects.
+
+Entry points:
+
+* :func:`load_scenes` / :func:`load_dataset` -- any supported path (or the bundled default data)
+  to scenes (plus a :class:`~thomas_env.data.report.LoadReport`).
+* :mod:`thomas_env.data.interaction` -- case files (``read_case_file`` / ``write_case_file``) and
+  recorded track files (``read_track_files``).
+* :mod:`thomas_env.data.osm` -- lanelet2 maps (``read_osm`` / ``write_osm``), projected with
+  :mod:`thomas_env.data.utm`.
+* :mod:`thomas_env.data.av2` -- Argoverse 2 scenarios (``read_av2_scenario``).
+
+What a path may be (``format="auto"`` decides by name and header):
+
+* an INTERACTION case file ``<scenario>_{train,val,obs}.csv`` (has a ``case_id`` column);
+* a recorded track file ``[<scenario>_]vehicle_tracks_NNN.csv`` (no ``case_id``; its
+  ``pedestrian_tracks_NNN.csv`` twin beside it is read too), cut into 10 + 30 frame windows;
+* an INTERACTION v1.2 root (``maps/``, ``train/``, ``val/``, ``test_multi-agent/``): ``split``
+  picks the folder and each ``<scenario>_<split>.csv`` gets ``maps/<scenario>.osm`` (or
+  ``.osm_xy``); a root with ``maps/`` and recorded track files one or two folders down
+  (``recorded_trackfiles/<scenario>/vehicle_tracks_NNN.csv``) instead of split folders; a folder
+  of case files or of track files;
+* an Argoverse 2 scenario folder or ``scenario_<id>.parquet``, or a folder of scenario folders;
+* a map alone (``.osm`` / ``.osm_xy``): no scenes, the report counts its lanelets;
+* ``None``: the bundled default data (``scenarios.default_data_dir()``, same layout as a v1.2
+  root).
+
+Without ``map=``, a case or track file looks for ``maps/<scenario>.osm`` (or ``.osm_xy``) in
+its folder and up to two folders above (``tracks/`` and ``maps/`` side by side, as in the v1.2
+download); the map used is listed in ``report.maps``, a missing one is a warning (the scenes get
+an empty lane graph).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from thomas_env.data.interaction import (
+    case_file_scenario,
+    pedestrian_twin,
+    read_case_file,
+    read_track_files,
+    track_file_scenario,
+    write_case_file,
+)
+from thomas_env.data.osm import MAP_SUFFIXES, read_osm, write_osm
+from thomas_env.data.report import LoadReport
+from thomas_env.datatypes import LaneGraph, Scene
+from thomas_env.errors import ConfigError, DataError
+
+__all__ = [
+    "FORMATS",
+    "LoadReport",
+    "default_data_dir",
+    "load_dataset",
+    "load_scenes",
+    "read_case_file",
+    "read_osm",
+    "read_track_files",
+    "write_case_file",
+    "write_osm",
+]
+
+#: Values of ``format``.
+FORMATS = ("auto", "interaction", "interaction-tracks", "av2")
+
+#: split -> folder names of an INTERACTION v1.2 root, in order of preference.
+SPLIT_FOLDERS = {
+    "train": ("train",),
+    "val": ("val", "validation"),
+    "test": ("test_multi-agent", "test_multi_agent", "test"),
+}
+
+
+def default_data_dir() -> Path:
+    """The bundled default data (``scenarios.default_data_dir()``)."""
+    try:
+        import scenarios
+
+        fn = scenarios.default_data_dir
+    except (ImportError, AttributeError) as e:
+        raise DataError(
+            "the bundled default data is not available (scenarios.default_data_dir() is "
+            "missing); pass a path", field="path",
+        ) from e
+    return Path(fn())
+
+
+def load_scenes(
+    path: str | Path | None = None,
+    *,
+    split: str = "val",
+    map: str | Path | None = None,  # noqa: A002
+    format: str = "auto",  # noqa: A002
+    lenient: bool = False,
+    max_cases: int | None = None,
+    **kwargs,
+) -> list[Scene]:
+    """Load scenes from ``path`` (see the module docstring); the report is dropped.
+
+    Args:
+        path: file or folder; None for the bundled default data.
+        split: ``train``, ``val`` or ``test`` (or a folder name) for INTERACTION roots.
+        map: a ``.osm``/``.osm_xy`` map for every scene, instead of looking one up.
+        format: ``auto``, ``interaction``, ``interaction-tracks`` or ``av2``.
+        lenient: skip bad tracks and unbuildable references (reported) instead of raising.
+        max_cases: stop after this many scenes.
+        **kwargs: ``history``, ``future``, ``stride`` for track files.
+
+    Returns:
+        The scenes, in file order.
+    """
+    scenes, _ = load_dataset(path, split=split, map=map, format=format, lenient=lenient,
+                             max_cases=max_cases, **kwargs)
+    return scenes
+
+
+def load_dataset(
+    path: str | Path | None = None,
+    *,
+    split: str = "val",
+    map: str | Path | None = None,  # noqa: A002
+    format: str = "auto",  # noqa: A002
+    lenient: bool = False,
+    max_cases: int | None = None,
+    history: int = 10,
+    future: int = 30,
+    stride: int = 10,
+) -> tuple[list[Scene], LoadReport]:
+    """Like :func:`load_scenes`, also returning the :class:`LoadReport`.
+
+    Raises:
+        DataError: missing path, unknown file type, bad data (naming file, row and field).
+        ConfigError: unknown ``format``.
+    """
+    if format not in FORMATS:
+        raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
+    loader = _Loader(split=split, fmt=format, lenient=lenient, max_cases=max_cases,
+                     track_kw={"history": history, "future": future, "stride": stride})
+    if path is None:
+        path = default_data_dir()
+    p = Path(path)
+    if not p.exists():
+        raise DataError("no such file or folder", file=p, field="path")
+    if map is not None:
+        loader.override = read_osm(map, lenient=lenient, report=loader.report)
+        loader.override_file = str(map)
+    if p.is_dir():
+        loader.load_dir(p)
+    else:
+        loader.load_file(p)
+    return loader.scenes, loader.report
+
+
+class _Loader:
+    def __init__(self, *, split, fmt, lenient, max_cases, track_kw) -> None:
+        self.split = split
+        self.fmt = fmt
+        self.lenient = lenient
+        self.max_cases = max_cases
+        self.track_kw = track_kw
+        self.report = LoadReport()
+        self.scenes: list[Scene] = []
+        self.override: LaneGraph | None = None
+        self.override_file = ""
+        self._maps: dict[str, tuple[LaneGraph, str]] = {}
+
+    # -- helpers -------------------------------------------------------------------------
+
+    @property
+    def remaining(self) -> int | None:
+        if self.max_cases is None:
+            return None
+        return max(0, int(self.max_cases) - len(self.scenes))
+
+    def full(self) -> bool:
+        return self.remaining == 0
+
+    def _want(self, fmt: str, path: Path) -> None:
+        if self.fmt not in ("auto", fmt):
+            raise DataError(f"this is {fmt} data, but format={self.fmt!r} was asked for",
+                            file=path, field="format")
+
+    def lanes_for(self, scenario: str, near: Path, maps_dir: Path | None = None):
+        """(lanes, map file) for ``scenario``: the override, or maps/<scenario>.osm[_xy]."""
+        if self.override is not None:
+            return self.override, self.override_file
+        if scenario in self._maps:
+            return self._maps[scenario]
+        dirs = [maps_dir] if maps_dir is not None else [
+            near / "maps", near.parent / "maps", near.parent.parent / "maps"]
+        for d in dirs:
+            for suffix in MAP_SUFFIXES:
+                f = d / f"{scenario}{suffix}"
+                if f.is_file():
+                    lanes = read_osm(f, lenient=self.lenient, report=self.report)
+                    self._maps[scenario] = (lanes, str(f))
+                    return self._maps[scenario]
+        self.report.warn(f"no map maps/{scenario}.osm found for scenario {scenario!r}: "
+                         "its scenes have an empty lane graph")
+        self._maps[scenario] = (LaneGraph.empty(), "")
+        return self._maps[scenario]
+
+    # -- files ---------------------------------------------------------------------------
+
+    def load_file(self, p: Path) -> None:
+        suffix = p.suffix.lower()
+        if suffix == ".parquet":
+            self._want("av2", p)
+            self.load_av2([p])
+        elif suffix == ".csv":
+            from thomas_env.data._csv import read_header
+
+            header = read_header(p)
+            if self.fmt == "av2":
+                raise DataError("a CSV file is not Argoverse 2 data", file=p, field="format")
+            if self.fmt == "interaction" or (self.fmt == "auto" and "case_id" in header):
+                self.load_case_file(p)
+            elif self.fmt == "interaction-tracks" or "track_id" in header:
+                self.load_track_file(p)
+            else:
+                raise DataError(
+                    "not an INTERACTION case file (no case_id column) nor a track file "
+                    f"(no track_id column); columns: {', '.join(header)}",
+                    file=p, row=1, field="track_id",
+                )
+        elif suffix in MAP_SUFFIXES:
+            read_osm(p, lenient=self.lenient, report=self.report)
+            self.report.set_format("lanelet2")
+        else:
+            raise DataError(
+                f"unknown file type {suffix or '(no suffix)'!r}: expected an INTERACTION .csv, "
+                "an Argoverse 2 scenario .parquet (or folder), or a .osm/.osm_xy map",
+                file=p, field="suffix",
+            )
+
+    def load_case_file(self, p: Path, maps_dir: Path | None = None) -> None:
+        if self.full():
+            return
+        self._want("interaction", p)
+        scenario, _ = case_file_scenario(p)
+        lanes, map_file = self.lanes_for(scenario, p.parent, maps_dir)
+        self.scenes += read_case_file(p, lanes=lanes, map_file=map_file, lenient=self.lenient,
+                                      report=self.report, max_cases=self.remaining)
+
+    def load_track_file(self, p: Path, maps_dir: Path | None = None) -> None:
+        if self.full():
+            return
+        self._want("interaction-tracks", p)
+        scenario = track_file_scenario(p)
+        lanes, map_file = self.lanes_for(scenario, p.parent, maps_dir)
+        self.scenes += read_track_files(
+            p, pedestrian_twin(p), lanes=lanes, map_file=map_file, lenient=self.lenient,
+            report=self.report, max_cases=self.remaining, **self.track_kw,
+        )
+
+    def load_av2(self, parquets: list[Path]) -> None:
+        from thomas_env.data.av2 import read_av2_scenario
+
+        for q in parquets:
+            if self.full():
+                break
+            self.scenes.append(read_av2_scenario(q, report=self.report))
+        self.report.set_format("av2")
+
+    # -- folders -------------------------------------------------------------------------
+
+    def split_folder(self, root: Path) -> Path | None:
+        names = SPLIT_FOLDERS.get(self.split, (self.split,))
+        for n in names:
+            if (root / n).is_dir():
+                return root / n
+        return None
+
+    def load_dir(self, p: Path) -> None:
+        parquets = sorted(p.glob("scenario_*.parquet"))
+        if not parquets and self.fmt in ("auto", "av2"):
+            parquets = sorted(p.rglob("scenario_*.parquet"))
+        if parquets and self.fmt in ("auto", "av2"):
+            self.load_av2(parquets)
+            return
+        if self.fmt == "av2":
+            raise DataError("no scenario_<id>.parquet in this folder", file=p, field="path")
+        maps_dir = p / "maps" if (p / "maps").is_dir() else None
+        folder = self.split_folder(p)
+        if folder is not None:
+            files = sorted(folder.glob("*.csv"))
+            if not files:
+                raise DataError(f"no .csv case files in the {folder.name}/ folder", file=folder,
+                                field="split")
+            for f in files:
+                self.load_case_file(f, maps_dir)
+            return
+        if maps_dir is not None:
+            # recorded track files beside maps/: recorded_trackfiles/<scenario>/vehicle_tracks_
+            # NNN.csv (v1.x) or a flat folder of <scenario>_vehicle_tracks_NNN.csv
+            tracks = sorted(p.glob("*/*vehicle_tracks_*.csv")) + sorted(
+                p.glob("*/*/*vehicle_tracks_*.csv"))
+            if tracks:
+                for f in tracks:
+                    self.load_track_file(f, maps_dir)
+                return
+            raise DataError(
+                f"an INTERACTION root without a folder for split {self.split!r} (looked for "
+                f"{', '.join(SPLIT_FOLDERS.get(self.split, (self.split,)))})",
+                file=p, field="split",
+            )
+        tracks = sorted(p.glob("*vehicle_tracks_*.csv"))
+        if tracks:
+            for f in tracks:
+                self.load_track_file(f)
+            return
+        cases = sorted(f for f in p.glob("*.csv") if "pedestrian_tracks" not in f.name)
+        if cases:
+            for f in cases:
+                self.load_file(f)
+            return
+        raise DataError(
+            "no INTERACTION case or track files, INTERACTION v1.2 root (maps/, train/, val/) "
+            "or Argoverse 2 scenarios in this folder", file=p, field="path",
+        )

@@ -1,0 +1,731 @@
+"""lanelet2 OSM maps (``.osm`` lat/lon, ``.osm_xy`` metric x/y): pure-Python reader and writer.
+
+Reading follows lanelet2's own loader (``lanelet2.io.load`` with
+``UtmProjector(Origin(0, 0))``) and routing graph closely enough that a test checks both give the
+same lanelets and relations:
+
+* **Projection**: ``.osm`` nodes carry ``lat``/``lon`` and are projected with UTM from origin
+  (0, 0) (:mod:`thomas_env.data.utm`, agreeing with lanelet2 to nanometres); ``.osm_xy`` nodes
+  carry metric ``x``/``y`` attributes, used as they are.
+* **Lanelets** are ``relation type=lanelet`` with one ``way role=left`` and one ``way role=right``
+  member. Their bounds are **aligned** as lanelet2 does (``geometry::align``): the left bound is
+  reversed when the right bound's middle point is not on its right, then the right bound is
+  reversed when the (aligned) left bound's middle point is not on its left. Both then run in the
+  driving direction.
+* **Successors** are found by point identity, as lanelet2's routing graph does: lanelet j
+  follows lanelet i when i's left and right bounds end at the very nodes (same ids) where j's
+  left and right bounds start.
+* **Neighbours**: lanelet j is the left neighbour of i when i's left bound is j's right bound
+  (the same way, running the same way after alignment); right neighbours are the mirror pairs.
+  (lanelet2 splits these into lane-changeable ``left`` and non-changeable ``adjacentLeft``
+  relations by line type; both are neighbours here, the line types are kept in
+  ``LaneGraph.bound_types``.)
+* Centerlines are the mean of both bounds resampled to ``num_points`` (10, as the paper does).
+
+Real maps are messy. What can be decided about one lanelet alone never fails the map:
+
+* lanelets that cannot be built although the file is well formed (not exactly one left and one
+  right bound, a bound with fewer than two nodes, the same way as both bounds) are **always
+  skipped** and each is listed in ``report.skipped`` with its relation id and the reason;
+* **dangling references** (a lanelet member way, or a bound's node, that is not in the file)
+  and bad node coordinates are errors of the file: :class:`~thomas_env.errors.DataError`
+  naming the file, the element (``relation 20``, ``way 11``, ``node 7``) and the field, unless
+  ``lenient=True``, which skips the affected lanelets (and nodes) and reports each;
+* a file that is not XML, or not an ``<osm>`` document, always raises.
+
+Only lanelets are read: areas (``type=multipolygon``, e.g. self-intersecting keep-out zones) and
+regulatory elements are ignored, so their defects cannot break a map.
+
+:func:`write_osm` writes lanelet2-style files back (nodes, ways, ``relation type=lanelet``),
+sharing one way per shared bound id and one node per successor junction, so that
+``read_osm(write_osm(g))`` gives the same ids, bounds (to well under 1 mm) and relations.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from thomas_env.data.report import LoadReport
+from thomas_env.data.utm import latlon_to_local, local_to_latlon
+from thomas_env.datatypes import LaneGraph
+from thomas_env.errors import ConfigError, DataError
+
+MAP_SUFFIXES = (".osm", ".osm_xy")
+
+
+def map_format(path: str | Path) -> str:
+    """``"osm"`` or ``"osm_xy"`` from the file name; DataError for anything else."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".osm":
+        return "osm"
+    if suffix == ".osm_xy":
+        return "osm_xy"
+    raise DataError(
+        f"unknown map file type {suffix or '(none)'!r}: expected .osm or .osm_xy",
+        file=path, field="suffix",
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# geometry helpers (lanelet2's align / signedDistance, 2-D)
+
+
+def _left_of(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> bool:
+    return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) > 0
+
+
+def signed_distance(ls: np.ndarray, p: np.ndarray) -> float:
+    """Signed distance [m] of point ``p`` (2,) to polyline ``ls`` (n, 2): > 0 on its left.
+
+    Mirrors lanelet2's ``geometry::signedDistance``: the closest segment decides the side, with
+    lanelet2's correction when the closest point is a segment's end vertex.
+    """
+    if len(ls) == 1:
+        return float(np.hypot(*(p - ls[0])))
+    a = ls[:-1]
+    d = ls[1:] - a
+    l2 = (d * d).sum(axis=1)
+    w = p - a
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(l2 > 0, (w * d).sum(axis=1) / np.where(l2 > 0, l2, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    proj = a + t[:, None] * d
+    dist = np.hypot(*(p - proj).T)
+    k = int(np.argmin(dist))
+    seg1, seg2 = ls[k], ls[k + 1]
+    is_left = _left_of(seg1, seg2, p)
+    if t[k] == 1.0 and k + 2 < len(ls):
+        nxt = ls[k + 2]
+        if is_left != _left_of(seg2, nxt, p) and is_left == _left_of(seg1, seg2, nxt):
+            is_left = not is_left
+    return float(dist[k]) if is_left else -float(dist[k])
+
+
+def _middle(ls: np.ndarray) -> np.ndarray:
+    return ls[len(ls) // 2] if len(ls) > 2 else 0.5 * (ls[0] + ls[-1])
+
+
+def align_bounds(left: np.ndarray, right: np.ndarray) -> tuple[bool, bool]:
+    """lanelet2's ``geometry::align``: whether to reverse (left, right) so both run forward."""
+    if (len(left) <= 1 and len(right) <= 1) or len(left) == 0 or len(right) == 0:
+        return False, False
+    inv_l = inv_r = False
+    if not signed_distance(left, _middle(right)) < 0 and len(left) > 1:
+        left = left[::-1]
+        inv_l = True
+    if not signed_distance(right, _middle(left)) > 0 and len(right) > 1:
+        inv_r = True
+    return inv_l, inv_r
+
+
+def _pad(polys: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(M, P, 2) polylines padded by repeating their last point, and (M,) point counts."""
+    n = np.asarray([len(q) for q in polys], dtype=np.int64)
+    p = int(n.max(initial=1))
+    out = np.empty((len(polys), p, 2))
+    for i, q in enumerate(polys):
+        out[i, : len(q)] = q
+        out[i, len(q):] = q[-1]
+    return out, n
+
+
+def _middles(pts: np.ndarray, n: np.ndarray) -> np.ndarray:
+    rows = np.arange(len(n))
+    mid = pts[rows, n // 2]
+    ends = 0.5 * (pts[rows, 0] + pts[rows, n - 1])
+    return np.where((n > 2)[:, None], mid, ends)
+
+
+def _signed_distances(pts: np.ndarray, n: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """:func:`signed_distance` of points ``p`` (M, 2) to padded polylines (M, P, 2), batched."""
+    m, width = pts.shape[:2]
+    if width < 2:
+        return np.hypot(*(p - pts[:, 0]).T)
+    a = pts[:, :-1]
+    d = pts[:, 1:] - a
+    l2 = (d * d).sum(axis=-1)
+    w = p[:, None, :] - a
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(l2 > 0, (w * d).sum(axis=-1) / np.where(l2 > 0, l2, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    proj = a + t[..., None] * d
+    dist = np.hypot(proj[..., 0] - p[:, None, 0], proj[..., 1] - p[:, None, 1])
+    seg = np.arange(width - 1)[None, :]
+    dist = np.where(seg < (n - 1)[:, None], dist, np.inf)
+    k = np.argmin(dist, axis=1)
+    rows = np.arange(m)
+    s1, s2 = pts[rows, k], pts[rows, k + 1]
+
+    def left_of(a_, b_, q_):
+        return (b_[:, 0] - a_[:, 0]) * (q_[:, 1] - a_[:, 1]) - (
+            b_[:, 1] - a_[:, 1]) * (q_[:, 0] - a_[:, 0]) > 0
+
+    is_left = left_of(s1, s2, p)
+    corner = (t[rows, k] == 1.0) & (k + 2 < n)
+    if corner.any():
+        nxt = pts[rows, np.minimum(k + 2, width - 1)]
+        flip = corner & (is_left != left_of(s2, nxt, p)) & (is_left == left_of(s1, s2, nxt))
+        is_left = np.where(flip, ~is_left, is_left)
+    dk = dist[rows, k]
+    dk = np.where(n == 1, np.hypot(*(p - pts[:, 0]).T), dk)
+    return np.where(is_left | (n == 1), dk, -dk)
+
+
+def _align_batch(lefts: list[np.ndarray], rights: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """:func:`align_bounds` for many lanelets at once: (M,) bool arrays (inv_left, inv_right)."""
+    lp, ln = _pad(lefts)
+    rp, rn = _pad(rights)
+    inv_l = ~(_signed_distances(lp, ln, _middles(rp, rn)) < 0) & (ln > 1)
+    # the middle point of the (possibly reversed) left bound
+    rows = np.arange(len(ln))
+    mid_rev = lp[rows, ln - 1 - ln // 2]
+    mid_l = np.where((ln > 2)[:, None], np.where(inv_l[:, None], mid_rev, lp[rows, ln // 2]),
+                     0.5 * (lp[rows, 0] + lp[rows, ln - 1]))
+    inv_r = ~(_signed_distances(rp, rn, mid_l) > 0) & (rn > 1)
+    return inv_l, inv_r
+
+
+def _resample_batch(polys: list[np.ndarray], num: int) -> np.ndarray:
+    """(M, num, 2): each polyline resampled to ``num`` points equally spaced in arc length
+    (as :func:`~thomas_env.geometry.frames.resample_polyline`, batched)."""
+    pts, n = _pad(polys)
+    m, width = pts.shape[:2]
+    if width == 1:
+        return np.repeat(pts, num, axis=1)
+    seg = np.hypot(*np.diff(pts, axis=1).transpose(2, 0, 1))
+    s = np.concatenate([np.zeros((m, 1)), np.cumsum(seg, axis=1)], axis=1)
+    total = s[:, -1]
+    ok = total > 0
+    sn = s / np.where(ok, total, 1.0)[:, None]
+    u = np.linspace(0.0, 1.0, num)
+    off = 2.0 * np.arange(m)
+    flat = (sn + off[:, None]).ravel()
+    q = (u[None, :] + off[:, None]).ravel()
+    idx = np.searchsorted(flat, q, side="right") - 1
+    base = np.repeat(np.arange(m) * width, num)
+    hi = base + np.repeat(np.maximum(n - 2, 0), num)
+    idx = np.clip(idx, base, hi)
+    p0 = pts.reshape(-1, 2)[idx]
+    p1 = pts.reshape(-1, 2)[idx + 1]
+    s0 = flat[idx]
+    s1 = flat[idx + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fr = np.where(s1 > s0, (q - s0) / np.where(s1 > s0, s1 - s0, 1.0), 0.0)
+    out = (p0 + np.clip(fr, 0.0, 1.0)[:, None] * (p1 - p0)).reshape(m, num, 2)
+    rows = np.arange(m)
+    out[:, 0] = pts[:, 0]
+    out[:, -1] = pts[rows, n - 1]
+    out[~ok] = pts[~ok, :1]
+    return out
+
+
+def centerlines_from_bounds(lefts: list[np.ndarray], rights: list[np.ndarray],
+                            num: int = 10) -> np.ndarray:
+    """(M, num, 2) centerlines, the batched twin of
+    :func:`~thomas_env.geometry.frames.centerline_from_bounds` (same rule: both bounds resampled
+    to ``4 * max(num, points)`` points by relative arc length, averaged, resampled to ``num``)."""
+    m = len(lefts)
+    if m == 0:
+        return np.zeros((0, num, 2))
+    out = np.empty((m, num, 2))
+    sizes = np.asarray([max(num, len(a), len(b), 2) * 4 for a, b in zip(lefts, rights,
+                                                                          strict=True)])
+    for size in np.unique(sizes).tolist():
+        idx = np.flatnonzero(sizes == size)
+        lb = _resample_batch([lefts[i] for i in idx], size)
+        rb = _resample_batch([rights[i] for i in idx], size)
+        mid = 0.5 * (lb + rb)
+        out[idx] = _resample_batch(list(mid), num)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# reader
+
+
+def _int_attr(el, name: str, path: Path, what: str) -> int:
+    v = el.get(name)
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        raise DataError(f"{what} has {'no' if v is None else 'a bad'} {name} {v!r}", file=path,
+                        row=f"{what}", field=name) from None
+
+
+def read_osm(
+    path: str | Path,
+    *,
+    num_points: int = 10,
+    lenient: bool = False,
+    report: LoadReport | None = None,
+) -> LaneGraph:
+    """Read a lanelet2 map into a :class:`LaneGraph` (see the module docstring for the rules).
+
+    Args:
+        path: ``.osm`` (lat/lon, projected with UTM from origin (0, 0)) or ``.osm_xy`` (x/y).
+        num_points: centerline points per lanelet.
+        lenient: skip lanelets with dangling references (and nodes with bad coordinates)
+            instead of raising.
+        report: optional :class:`LoadReport`: gets the file, the lanelet count and one
+            ``skipped`` entry per lanelet (or node) left out, ``{"element": "relation 20",
+            "file": ..., "reason": ...}``.
+
+    Returns:
+        The lane graph: lanelets in file order, positions [m] in the map's local frame.
+
+    Raises:
+        DataError: not XML / not an OSM document, unknown suffix, or (strict mode) a dangling
+            reference or a bad coordinate, naming the file, the element and the field.
+    """
+    path = Path(path)
+    fmt = map_format(path)
+    rep = LoadReport()
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        line = e.position[0] if getattr(e, "position", None) else None
+        raise DataError(f"not a valid XML file: {e}", file=path,
+                        row=f"line {line}" if line else None, field="xml") from None
+    except OSError as e:
+        raise DataError(f"cannot read map: {e.strerror or e}", file=path) from None
+    if root.tag != "osm":
+        raise DataError(f"root element is <{root.tag}>, expected <osm>", file=path,
+                        row="line 1", field="xml")
+
+    xy = fmt == "osm_xy"
+    node_ids: list[int] = []
+    ca: list[float] = []
+    cb: list[float] = []
+    ways: dict[int, tuple[list[int], dict]] = {}
+    lanelet_rels: list[tuple[int, list[tuple[str, str, str]], dict]] = []
+    bad_nodes: dict[int, str] = {}
+    metric: list[bool] = []  # node given as x/y (always in .osm_xy; a fallback in .osm)
+    for el in root:
+        tag = el.tag
+        if tag == "node":
+            nid = _int_attr(el, "id", path, "node")
+            if xy and el.get("x") is not None:
+                names = ("x", "y")
+            elif el.get("lat") is not None or not (el.get("x") is not None):
+                names = ("lat", "lon")
+            else:
+                names = ("x", "y")
+            vals = []
+            for nm in names:
+                v = el.get(nm)
+                try:
+                    f = float(v)
+                    if not math.isfinite(f):
+                        raise ValueError
+                    vals.append(f)
+                except (TypeError, ValueError):
+                    reason = f"{'missing' if v is None else 'bad'} {nm} {v!r}"
+                    if not lenient:
+                        raise DataError(f"node has a {reason}", file=path, row=f"node {nid}",
+                                        field=nm) from None
+                    bad_nodes[nid] = reason
+                    break
+            if len(vals) == 2:
+                node_ids.append(nid)
+                ca.append(vals[0])
+                cb.append(vals[1])
+                metric.append(names == ("x", "y"))
+        elif tag == "way":
+            wid = _int_attr(el, "id", path, "way")
+            nds = []
+            tags = {}
+            for ch in el:
+                if ch.tag == "nd":
+                    nds.append(_int_attr(ch, "ref", path, f"way {wid}"))
+                elif ch.tag == "tag":
+                    tags[ch.get("k")] = ch.get("v")
+            ways[wid] = (nds, tags)
+        elif tag == "relation":
+            rid = _int_attr(el, "id", path, "relation")
+            members = []
+            tags = {}
+            for ch in el:
+                if ch.tag == "member":
+                    members.append((ch.get("type"), ch.get("ref"), ch.get("role")))
+                elif ch.tag == "tag":
+                    tags[ch.get("k")] = ch.get("v")
+            if tags.get("type") == "lanelet":
+                lanelet_rels.append((rid, members, tags))
+    for nid, reason in bad_nodes.items():
+        rep.skip(f"node {nid}", path, reason)
+
+    # project every node at once
+    ca_a = np.asarray(ca, dtype=np.float64)
+    cb_a = np.asarray(cb, dtype=np.float64)
+    met = np.asarray(metric, dtype=bool)
+    if met.all():
+        px, py = ca_a, cb_a
+    else:
+        px, py = latlon_to_local(ca_a, cb_a)
+        px = np.where(met, ca_a, px)
+        py = np.where(met, cb_a, py)
+    coords = np.stack([px, py], axis=-1) if len(ca) else np.zeros((0, 2))
+    node_index = {nid: i for i, nid in enumerate(node_ids)}
+
+    ids, lefts, rights, lids, rids, subtypes = [], [], [], [], [], []
+    ends = []  # (left start, left end, right start, right end) node ids after alignment
+    inv = []  # (left inverted, right inverted)
+    bound_types: dict[int, tuple[str, str]] = {}
+    way_cache: dict[int, np.ndarray] = {}
+
+    def skip(rid: int, reason: str) -> None:
+        rep.skip(f"relation {rid}", path, reason)
+
+    for rid, members, tags in lanelet_rels:
+        by_role: dict[str, list[str]] = {"left": [], "right": []}
+        for mtype, ref, role in members:
+            if role in by_role and mtype == "way":
+                by_role[role].append(ref)
+        problem = None
+        for role in ("left", "right"):
+            k = len(by_role[role])
+            if k != 1:
+                problem = f"lanelet has {k} {role} bounds (exactly one is needed)"
+                break
+        if problem:
+            skip(rid, problem)
+            continue
+        refs = {}
+        for role in ("left", "right"):
+            ref = by_role[role][0]
+            try:
+                refs[role] = int(ref)
+            except (TypeError, ValueError):
+                problem = (role, f"member ref {ref!r} is not an id")
+                break
+            if refs[role] not in ways:
+                problem = (role, f"{role} bound refers to way {refs[role]}, which is not in "
+                           "the file")
+                break
+        if problem:
+            if not lenient:
+                raise DataError(problem[1], file=path, row=f"relation {rid}", field=problem[0])
+            skip(rid, problem[1])
+            continue
+        if refs["left"] == refs["right"]:
+            skip(rid, f"way {refs['left']} is both the left and the right bound")
+            continue
+        pts = {}
+        for role in ("left", "right"):
+            wid = refs[role]
+            nds = ways[wid][0]
+            missing = [n for n in nds if n not in node_index]
+            if missing:
+                why = (f"refers to node {missing[0]}, which is "
+                       f"{'not usable (' + bad_nodes[missing[0]] + ')' if missing[0] in bad_nodes else 'not in the file'}"
+                       f" (way {wid} is the {role} bound of lanelet {rid})")
+                if not lenient:
+                    raise DataError(why, file=path, row=f"way {wid}", field="nd")
+                problem = f"{role} bound way {wid} {why.split(' (way')[0]}"
+                break
+            if len(nds) < 2:
+                problem = f"{role} bound way {wid} has {len(nds)} node(s) (at least 2 needed)"
+                break
+            if wid not in way_cache:
+                way_cache[wid] = coords[[node_index[n] for n in nds]]
+            pts[role] = way_cache[wid]
+        if problem:
+            skip(rid, problem)
+            continue
+        ids.append(rid)
+        lefts.append(pts["left"])
+        rights.append(pts["right"])
+        lids.append(refs["left"])
+        rids.append(refs["right"])
+        subtypes.append(tags.get("subtype", "") or "")
+        for role in ("left", "right"):
+            t = ways[refs[role]][1]
+            bound_types[refs[role]] = (t.get("type", "") or "", t.get("subtype", "") or "")
+
+    # align all bounds at once (lanelet2's geometry::align), then take the end node ids
+    if ids:
+        inv_l_a, inv_r_a = _align_batch(lefts, rights)
+    else:
+        inv_l_a = inv_r_a = np.zeros(0, dtype=bool)
+    for i in range(len(ids)):
+        nl = ways[lids[i]][0]
+        nr = ways[rids[i]][0]
+        il, ir = bool(inv_l_a[i]), bool(inv_r_a[i])
+        lefts[i] = np.ascontiguousarray(lefts[i][::-1]) if il else lefts[i]
+        rights[i] = np.ascontiguousarray(rights[i][::-1]) if ir else rights[i]
+        if il:
+            ends_l = (nl[-1], nl[0])
+        else:
+            ends_l = (nl[0], nl[-1])
+        if ir:
+            ends_r = (nr[-1], nr[0])
+        else:
+            ends_r = (nr[0], nr[-1])
+        ends.append((ends_l[0], ends_l[1], ends_r[0], ends_r[1]))
+        inv.append((il, ir))
+
+    m = len(ids)
+    # successors by point identity
+    starts: dict[tuple[int, int], list[int]] = {}
+    for i, (ls, _, rs, _) in enumerate(ends):
+        starts.setdefault((ls, rs), []).append(i)
+    succ = []
+    for i, (_, le, _, re_) in enumerate(ends):
+        for j in starts.get((le, re_), ()):
+            if j != i:
+                succ.append((i, j))
+    # left neighbours: i's left bound is j's right bound, same direction
+    by_right: dict[tuple[int, bool], list[int]] = {}
+    for j in range(m):
+        by_right.setdefault((rids[j], inv[j][1]), []).append(j)
+    left_n = []
+    for i in range(m):
+        for j in by_right.get((lids[i], inv[i][0]), ()):
+            if j != i:
+                left_n.append((i, j))
+
+    def pairs(p):
+        a = np.asarray(sorted(p), dtype=np.int64).reshape(-1, 2)
+        return np.ascontiguousarray(a)
+
+    centerlines = centerlines_from_bounds(lefts, rights, num_points)
+    left_pairs = pairs(left_n)
+    graph = LaneGraph(
+        ids=np.asarray(ids, dtype=np.int64),
+        centerlines=centerlines,
+        left_bounds=tuple(lefts),
+        right_bounds=tuple(rights),
+        left_bound_ids=np.asarray(lids, dtype=np.int64),
+        right_bound_ids=np.asarray(rids, dtype=np.int64),
+        subtypes=np.asarray(subtypes, dtype=str) if m else np.zeros(0, dtype="<U16"),
+        successors=pairs(succ),
+        left_neighbours=left_pairs,
+        right_neighbours=pairs([(j, i) for i, j in left_pairs.tolist()]),
+        bound_types=bound_types,
+    )
+    rep.add_file(path)
+    rep.maps.append(str(path))
+    rep.lanelets += m
+    if rep.skipped:
+        rep.warn(f"{path}: skipped {len(rep.skipped)} map primitive(s): "
+                 + ", ".join(s["element"] for s in rep.skipped[:20])
+                 + (" ..." if len(rep.skipped) > 20 else ""))
+    if report is not None:
+        report.merge(rep)
+    return graph
+
+
+# --------------------------------------------------------------------------------------------
+# writer
+
+
+class _UnionFind:
+    """Union-find whose representative is the earliest added element."""
+
+    def __init__(self) -> None:
+        self.parent: dict = {}
+        self._order: dict = {}
+
+    def add(self, a) -> None:
+        if a not in self.parent:
+            self.parent[a] = a
+            self._order[a] = len(self._order)
+
+    def find(self, a):
+        p = self.parent
+        root = a
+        while p[root] != root:
+            root = p[root]
+        while p[a] != root:
+            p[a], a = root, p[a]
+        return root
+
+    def union(self, a, b) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra == rb:
+            return
+        # the earlier-registered slot stays the representative (deterministic coordinates)
+        if self._order[ra] <= self._order[rb]:
+            self.parent[rb] = ra
+        else:
+            self.parent[ra] = rb
+
+
+def _same(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= tol))
+
+
+def write_osm(lanes: LaneGraph, path: str | Path, *, format: str | None = None) -> None:  # noqa: A002
+    """Write a lane graph as a lanelet2 map.
+
+    Args:
+        lanes: the graph. Bounds with the same id (``left_bound_ids``/``right_bound_ids``) and
+            the same points (either direction) become one way; ids < 0 or ids whose points
+            disagree get fresh way ids. A left/right neighbour pair whose shared bound has two
+            different ids but the same points is written as one way, so the neighbour relation
+            survives; a pair whose bounds differ cannot be expressed in lanelet2 (a warning is
+            issued). Each successor pair ``(i, j)`` shares the nodes where i ends and j starts
+            (j's start takes i's end coordinates).
+        path: output file.
+        format: ``"osm"`` (nodes with ``lat``/``lon``: inverse UTM from origin (0, 0), 11
+            decimals, about 1 micrometre) or ``"osm_xy"`` (nodes with metric ``x``/``y``, 6
+            decimals); ``None`` picks it from the suffix.
+
+    Lanelet relations carry ``type=lanelet``, ``subtype`` (``road`` if empty),
+    ``location=urban``, ``one_way=yes``, ``region=de``; ways carry the line ``type``/``subtype``
+    of ``lanes.bound_types`` (default ``line_thin`` ``dashed`` for a bound shared by two
+    lanelets, ``line_thin`` ``solid`` otherwise).
+    """
+    path = Path(path)
+    fmt = format if format is not None else map_format(path)
+    if fmt not in ("osm", "osm_xy"):
+        raise ConfigError(f"format must be 'osm' or 'osm_xy', got {fmt!r}")
+    m = lanes.num_lanelets
+    lanelet_ids = [int(i) for i in lanes.ids.tolist()]
+    if len(set(lanelet_ids)) != m:
+        raise DataError("duplicate lanelet ids", file=path, field="ids")
+    bounds = {}
+    for i in range(m):
+        bounds[(i, 0)] = np.asarray(lanes.left_bounds[i], dtype=np.float64)
+        bounds[(i, 1)] = np.asarray(lanes.right_bounds[i], dtype=np.float64)
+        for side in (0, 1):
+            if len(bounds[(i, side)]) < 2:
+                raise DataError(
+                    "a bound needs at least 2 points", file=path,
+                    row=f"lanelet {lanelet_ids[i]}", field="left_bounds" if side == 0
+                    else "right_bounds",
+                )
+    bid = {}
+    for i in range(m):
+        bid[(i, 0)] = int(lanes.left_bound_ids[i])
+        bid[(i, 1)] = int(lanes.right_bound_ids[i])
+    taken = set(lanelet_ids) | {v for v in bid.values() if v >= 0}
+    next_id = [max(taken, default=0) + 1]
+
+    def fresh() -> int:
+        v = next_id[0]
+        next_id[0] += 1
+        return v
+
+    # neighbour pairs share one way when their bounds agree
+    for i, j in lanes.left_neighbours.tolist():
+        a, b = (i, 0), (j, 1)
+        if bid[a] == bid[b] and bid[a] >= 0:
+            continue
+        if _same(bounds[a], bounds[b], 1e-6):
+            if bid[a] < 0:
+                bid[a] = bid[b] if bid[b] >= 0 else fresh()
+            bid[b] = bid[a]
+        else:
+            warnings.warn(
+                f"lanelets {lanelet_ids[i]} and {lanelet_ids[j]}: left/right neighbours whose "
+                "shared bound differs cannot be written as lanelet2 neighbours",
+                stacklevel=2,
+            )
+    # one way per (id, points); slot -> (way id, reversed?)
+    way_pts: dict[int, np.ndarray] = {}
+    way_order: list[int] = []
+    slot_way: dict[tuple[int, int], tuple[int, bool]] = {}
+    lanelet_set = set(lanelet_ids)
+    for i in range(m):
+        for side in (0, 1):
+            s = (i, side)
+            pts = bounds[s]
+            wid = bid[s]
+            if wid in lanelet_set:
+                wid = -1  # a way may not reuse a lanelet's id
+            rev = False
+            if wid >= 0 and wid in way_pts:
+                ref = way_pts[wid]
+                if _same(ref, pts, 1e-6):
+                    rev = False
+                elif _same(ref, pts[::-1], 1e-6):
+                    rev = True
+                else:
+                    wid = -1
+            if wid < 0:
+                wid = fresh()
+            if wid not in way_pts:
+                way_pts[wid] = pts
+                way_order.append(wid)
+            slot_way[s] = (wid, rev)
+    # nodes: one slot per way point; successor junctions are merged
+    uf = _UnionFind()
+    for wid in way_order:
+        for k in range(len(way_pts[wid])):
+            uf.add((wid, k))
+
+    def end_slot(i: int, side: int, at_end: bool):
+        wid, rev = slot_way[(i, side)]
+        n = len(way_pts[wid])
+        k = (n - 1 if at_end else 0) if not rev else (0 if at_end else n - 1)
+        return (wid, k)
+
+    for i, j in lanes.successors.tolist():
+        if i == j:
+            continue
+        for side in (0, 1):
+            uf.union(end_slot(i, side, True), end_slot(j, side, False))
+    node_id: dict = {}
+    node_xy: list[np.ndarray] = []
+    node_list: list[int] = []
+    way_nodes: dict[int, list[int]] = {}
+    for wid in way_order:
+        nds = []
+        for k in range(len(way_pts[wid])):
+            r = uf.find((wid, k))
+            if r not in node_id:
+                node_id[r] = fresh()
+                node_list.append(node_id[r])
+                node_xy.append(way_pts[r[0]][r[1]])
+            nds.append(node_id[r])
+        way_nodes[wid] = nds
+    xy = np.asarray(node_xy, dtype=np.float64).reshape(-1, 2)
+    # way tags
+    users: dict[int, int] = {}
+    for wid, _ in slot_way.values():
+        users[wid] = users.get(wid, 0) + 1
+    out = ['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6" generator="thomas-env">']
+    if fmt == "osm":
+        lat, lon = local_to_latlon(xy[:, 0], xy[:, 1])
+        for nid, a, b in zip(node_list, lat.tolist(), lon.tolist(), strict=True):
+            out.append(f'  <node id="{nid}" visible="true" version="1" lat="{a:.11f}" '
+                       f'lon="{b:.11f}" />')
+    else:
+        for nid, (a, b) in zip(node_list, xy.tolist(), strict=True):
+            out.append(f'  <node id="{nid}" visible="true" version="1" x="{a:.6f}" y="{b:.6f}" />')
+    bt = lanes.bound_types or {}
+    for wid in way_order:
+        out.append(f'  <way id="{wid}" visible="true" version="1">')
+        out.extend(f'    <nd ref="{n}" />' for n in way_nodes[wid])
+        typ, sub = bt.get(wid, ("line_thin", "dashed" if users.get(wid, 0) > 1 else "solid"))
+        if sub:
+            out.append(f'    <tag k="subtype" v="{_esc(sub)}" />')
+        if typ:
+            out.append(f'    <tag k="type" v="{_esc(typ)}" />')
+        out.append("  </way>")
+    for i in range(m):
+        lw, rw = slot_way[(i, 0)][0], slot_way[(i, 1)][0]
+        sub = str(lanes.subtypes[i]) if len(lanes.subtypes) > i and str(lanes.subtypes[i]) \
+            else "road"
+        out.append(f'  <relation id="{lanelet_ids[i]}" visible="true" version="1">')
+        out.append(f'    <member type="way" ref="{lw}" role="left" />')
+        out.append(f'    <member type="way" ref="{rw}" role="right" />')
+        out.append('    <tag k="location" v="urban" />')
+        out.append('    <tag k="one_way" v="yes" />')
+        out.append('    <tag k="region" v="de" />')
+        out.append(f'    <tag k="subtype" v="{_esc(sub)}" />')
+        out.append('    <tag k="type" v="lanelet" />')
+        out.append("  </relation>")
+    out.append("</osm>")
+    path.write_text("\n".join(out) + "\n", encoding="utf-8")
+
+
+def _esc(s: str) -> str:
+    return (str(s).replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
+            .replace(">", "&gt;"))

@@ -1,0 +1,141 @@
+""":class:`LoadReport`: what a reader read, loaded and skipped (nothing is dropped silently).
+
+Every reader in :mod:`thomas_env.data` takes an optional ``report`` and adds its own figures to
+it in place: the files it opened, the cases and agents it built, the rows it read from the files
+and the rows that ended up in scenes, the lanelets of the maps it parsed, each skipped primitive
+(a lanelet that cannot be built, a bad track in ``lenient`` mode) and warnings.
+``thomas-env inspect`` prints it; ``--json`` prints :meth:`LoadReport.to_dict`.
+
+Conventions:
+
+* ``rows_read``: data rows of the CSV / parquet files (header excluded, malformed rows included).
+* ``rows_loaded``: distinct file rows that ended up in at least one scene. A recorded track file
+  cut into overlapping windows puts one row into several scenes; it still counts once.
+* ``agents``: agents summed over scenes (an agent present in two cut windows counts twice), as are
+  ``agents_by_type``.
+* ``lanelets``: lanelets of each map parsed (a map shared by many cases counts once).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+
+@dataclass
+class LoadReport:
+    """Mutable load statistics, filled in place by the readers.
+
+    Attributes:
+        format: ``interaction``, ``interaction-tracks``, ``av2``, ``lanelet2`` (a map alone), or
+            ``mixed`` after merging reports of different formats.
+        files: every file read (track/case/scenario files and maps), in read order.
+        scenarios: scenario names, each once, in read order.
+        cases: number of scenes built.
+        agents: agents summed over scenes.
+        agents_by_type: agents per type summed over scenes.
+        rows_read: data rows read from the files.
+        rows_loaded: distinct file rows that ended up in a scene.
+        lanelets: lanelets loaded from the maps parsed.
+        skipped: one dict per skipped primitive: ``{"element": "relation 123" | "track 5" |
+            "case 3 track 5" | "line 17", "file": path, "reason": text}`` (plus ``row`` /
+            ``field`` where known).
+        warnings: human-readable warnings (one line each).
+        maps: map files parsed.
+    """
+
+    format: str = ""
+    files: list[str] = field(default_factory=list)
+    scenarios: list[str] = field(default_factory=list)
+    cases: int = 0
+    agents: int = 0
+    agents_by_type: dict[str, int] = field(default_factory=dict)
+    rows_read: int = 0
+    rows_loaded: int = 0
+    lanelets: int = 0
+    skipped: list[dict] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    maps: list[str] = field(default_factory=list)
+
+    # -- filling -------------------------------------------------------------------------
+
+    def set_format(self, fmt: str) -> None:
+        """Record the format; a second, different one makes it ``mixed``."""
+        if not self.format:
+            self.format = fmt
+        elif self.format != fmt:
+            self.format = "mixed"
+
+    def add_file(self, path: object) -> None:
+        p = str(path)
+        if p not in self.files:
+            self.files.append(p)
+
+    def add_scenario(self, name: str) -> None:
+        if name and name not in self.scenarios:
+            self.scenarios.append(name)
+
+    def add_scenes(self, scenes: Iterable) -> None:
+        """Count cases, agents and agents per type (and scenario names) of ``scenes``."""
+        for s in scenes:
+            self.cases += 1
+            self.agents += s.num_agents
+            for t in s.agents.types.tolist():
+                self.agents_by_type[t] = self.agents_by_type.get(t, 0) + 1
+            self.add_scenario(s.source.scenario)
+
+    def skip(self, element: str, file: object, reason: str, **extra: object) -> None:
+        """Record one skipped primitive (``element`` like ``"relation 12"``)."""
+        entry = {"element": element, "file": str(file), "reason": reason}
+        entry.update({k: v for k, v in extra.items() if v is not None})
+        self.skipped.append(entry)
+
+    def warn(self, message: str) -> None:
+        self.warnings.append(message)
+
+    def merge(self, other: LoadReport) -> LoadReport:
+        """Add ``other``'s figures to this report (in place); returns ``self``."""
+        if other.format:
+            self.set_format(other.format)
+        for f in other.files:
+            self.add_file(f)
+        for s in other.scenarios:
+            self.add_scenario(s)
+        for m in other.maps:
+            if m not in self.maps:
+                self.maps.append(m)
+        self.cases += other.cases
+        self.agents += other.agents
+        for k, v in other.agents_by_type.items():
+            self.agents_by_type[k] = self.agents_by_type.get(k, 0) + v
+        self.rows_read += other.rows_read
+        self.rows_loaded += other.rows_loaded
+        self.lanelets += other.lanelets
+        self.skipped.extend(other.skipped)
+        self.warnings.extend(other.warnings)
+        return self
+
+    # -- output --------------------------------------------------------------------------
+
+    @property
+    def rows_dropped(self) -> int:
+        """Rows read but in no scene (skipped tracks, agents never valid at a cut's history)."""
+        return self.rows_read - self.rows_loaded
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (``thomas-env inspect --json``)."""
+        return {
+            "format": self.format,
+            "files": list(self.files),
+            "maps": list(self.maps),
+            "scenarios": list(self.scenarios),
+            "cases": int(self.cases),
+            "agents": int(self.agents),
+            "agents_by_type": {k: int(v) for k, v in sorted(self.agents_by_type.items())},
+            "rows_read": int(self.rows_read),
+            "rows_loaded": int(self.rows_loaded),
+            "rows_dropped": int(self.rows_dropped),
+            "lanelets": int(self.lanelets),
+            "skipped": [dict(s) for s in self.skipped],
+            "warnings": list(self.warnings),
+        }
