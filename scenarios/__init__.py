@@ -1,1 +1,93 @@
-"""scenarios."""
+"""Scenario ids, the highway-env scene generator and the bundled default scenes.
+
+This module is lightweight: it does not import highway-env (the generator,
+:mod:`scenarios.highway`, does, and is imported on first use).
+
+* :data:`SCENARIOS` maps each scenario id to its :class:`~scenarios.config.ScenarioConfig`
+  (see :mod:`scenarios.config` for what each one simulates); :func:`list_scenarios` lists them.
+* :func:`generate_scenes` generates seeded cases of one scenario
+  (:func:`scenarios.highway.generate_scenes`).
+* :func:`default_data_dir` is the bundled default data, laid out like an INTERACTION v1.2
+  download: ``maps/<scenario>.osm``, ``train/<scenario>_train.csv.gz``,
+  ``val/<scenario>_val.csv.gz`` (gzip-compressed INTERACTION case files: the plain CSVs would
+  be about six times larger). :data:`DEFAULT_DATA` says how each file is generated;
+  ``thomas-env generate --default`` regenerates all of it byte for byte.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from scenarios.config import SCENARIOS, ScenarioConfig, SpawnLane, get_scenario
+
+#: Scenario types of the bundled default data.
+DEFAULT_SCENARIOS = ("highway-v0", "merge-v0", "roundabout-v0", "intersection-v0")
+
+
+@dataclass(frozen=True)
+class SplitSpec:
+    """One bundled case file: ``<split>/<scenario>_<split>.csv.gz``.
+
+    Attributes:
+        scenario: scenario id.
+        split: ``train`` or ``val``.
+        cases: number of cases.
+        seed: generator seed (train and val seeds differ, so their episodes are disjoint).
+    """
+
+    scenario: str
+    split: str
+    cases: int
+    seed: int
+
+    @property
+    def relpath(self) -> str:
+        """Path of the file inside the data folder."""
+        return f"{self.split}/{self.scenario}_{self.split}.csv.gz"
+
+
+#: Train cases per scenario type in the bundled data.
+DEFAULT_TRAIN_CASES = 1500
+#: Validation cases per scenario type in the bundled data.
+DEFAULT_VAL_CASES = 150
+
+#: The bundled default data: train seeds 11, 21, 31, 41 and validation seeds 12, 22, 32, 42.
+DEFAULT_DATA: tuple[SplitSpec, ...] = tuple(
+    SplitSpec(sid, split, n, 10 * (k + 1) + (1 if split == "train" else 2))
+    for k, sid in enumerate(DEFAULT_SCENARIOS)
+    for split, n in (("train", DEFAULT_TRAIN_CASES), ("val", DEFAULT_VAL_CASES))
+)
+
+
+def default_data_dir() -> Path:
+    """The bundled default data folder (``maps/``, ``train/``, ``val/``), inside the package."""
+    return Path(__file__).resolve().parent / "data"
+
+
+def list_scenarios() -> list[str]:
+    """Scenario ids, in :data:`SCENARIOS` order."""
+    return list(SCENARIOS)
+
+
+def generate_scenes(scenario_id: str, num_cases: int, seed: int, **kwargs):
+    """Generate seeded cases of a scenario; see :func:`scenarios.highway.generate_scenes`."""
+    from scenarios.highway import generate_scenes as _generate
+
+    return _generate(scenario_id, num_cases, seed, **kwargs)
+
+
+__all__ = [
+    "DEFAULT_DATA",
+    "DEFAULT_SCENARIOS",
+    "DEFAULT_TRAIN_CASES",
+    "DEFAULT_VAL_CASES",
+    "SCENARIOS",
+    "ScenarioConfig",
+    "SpawnLane",
+    "SplitSpec",
+    "default_data_dir",
+    "generate_scenes",
+    "get_scenario",
+    "list_scenarios",
+]

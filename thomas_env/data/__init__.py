@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from thomas_env.data._csv import glob_csv
 from thomas_env.data.interaction import (
     case_file_scenario,
     pedestrian_twin,
@@ -204,7 +205,9 @@ class _Loader:
     # -- files ---------------------------------------------------------------------------
 
     def load_file(self, p: Path) -> None:
-        suffix = p.suffix.lower()
+        from thomas_env.data._csv import is_csv
+
+        suffix = ".csv" if is_csv(p) else p.suffix.lower()
         if suffix == ".parquet":
             self._want("av2", p)
             self.load_av2([p])
@@ -284,7 +287,7 @@ class _Loader:
         maps_dir = p / "maps" if (p / "maps").is_dir() else None
         folder = self.split_folder(p)
         if folder is not None:
-            files = sorted(folder.glob("*.csv"))
+            files = glob_csv(folder)
             if not files:
                 raise DataError(f"no .csv case files in the {folder.name}/ folder", file=folder,
                                 field="split")
@@ -294,8 +297,7 @@ class _Loader:
         if maps_dir is not None:
             # recorded track files beside maps/: recorded_trackfiles/<scenario>/vehicle_tracks_
             # NNN.csv (v1.x) or a flat folder of <scenario>_vehicle_tracks_NNN.csv
-            tracks = sorted(p.glob("*/*vehicle_tracks_*.csv")) + sorted(
-                p.glob("*/*/*vehicle_tracks_*.csv"))
+            tracks = glob_csv(p, "*/*vehicle_tracks_*") + glob_csv(p, "*/*/*vehicle_tracks_*")
             if tracks:
                 for f in tracks:
                     self.load_track_file(f, maps_dir)
@@ -305,12 +307,12 @@ class _Loader:
                 f"{', '.join(SPLIT_FOLDERS.get(self.split, (self.split,)))})",
                 file=p, field="split",
             )
-        tracks = sorted(p.glob("*vehicle_tracks_*.csv"))
+        tracks = glob_csv(p, "*vehicle_tracks_*")
         if tracks:
             for f in tracks:
                 self.load_track_file(f)
             return
-        cases = sorted(f for f in p.glob("*.csv") if "pedestrian_tracks" not in f.name)
+        cases = [f for f in glob_csv(p) if "pedestrian_tracks" not in f.name]
         if cases:
             for f in cases:
                 self.load_file(f)

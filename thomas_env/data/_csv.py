@@ -28,12 +28,40 @@ def _pa():
     return pa, pc, pacsv
 
 
+CSV_SUFFIXES = (".csv", ".csv.gz")
+
+
+def is_csv(path: Path) -> bool:
+    """True for ``.csv`` and gzip-compressed ``.csv.gz`` files."""
+    return Path(path).name.lower().endswith(CSV_SUFFIXES)
+
+
+def csv_stem(path: Path) -> str:
+    """File name without ``.csv`` / ``.csv.gz``: ``X_val.csv.gz`` -> ``X_val``."""
+    name = Path(path).name
+    for suf in (".csv.gz", ".csv"):
+        if name.lower().endswith(suf):
+            return name[: -len(suf)]
+    return Path(path).stem
+
+
+def glob_csv(folder: Path, pattern: str = "*") -> list[Path]:
+    """Sorted ``pattern.csv`` and ``pattern.csv.gz`` files of ``folder`` (glob ``pattern``)."""
+    return sorted({*folder.glob(pattern + ".csv"), *folder.glob(pattern + ".csv.gz")})
+
+
 def read_header(path: Path) -> list[str]:
-    """Column names of the CSV at ``path`` (first line, BOM and whitespace stripped)."""
+    """Column names of the CSV at ``path`` (first line, BOM and whitespace stripped).
+
+    ``.csv.gz`` files are decompressed on the fly (pyarrow does the same for the body).
+    """
+    import gzip
+
+    opener = gzip.open if str(path).lower().endswith(".gz") else open
     try:
-        with open(path, "rb") as f:
+        with opener(path, "rb") as f:
             first = f.readline()
-    except OSError as e:
+    except (OSError, EOFError) as e:
         raise DataError(f"cannot read file: {e.strerror or e}", file=path) from e
     try:
         text = first.decode("utf-8-sig")

@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from thomas_env.data._csv import Problems, read_header, read_string_table
+from thomas_env.data._csv import Problems, csv_stem, read_header, read_string_table
 from thomas_env.data.report import LoadReport
 from thomas_env.datatypes import (
     AGENT_TYPES,
@@ -94,7 +94,7 @@ def case_file_scenario(path: str | Path) -> tuple[str, str]:
 
     ``_obs`` files are the ``test`` split; a name without a known suffix gives split ``''``.
     """
-    stem = Path(path).stem
+    stem = csv_stem(Path(path))
     for suffix, split in _SPLIT_SUFFIX.items():
         if stem.endswith("_" + suffix):
             return stem[: -len(suffix) - 1], split
@@ -105,12 +105,13 @@ def track_file_scenario(path: str | Path) -> str:
     """Scenario of a track file: ``X_vehicle_tracks_000.csv`` -> ``X``; a bare
     ``vehicle_tracks_000.csv`` takes its folder's name (``recorded_trackfiles/<scenario>/``)."""
     p = Path(path)
-    m = _TRACK_NAME.match(p.stem)
+    stem = csv_stem(p)
+    m = _TRACK_NAME.match(stem)
     if m and m.group("prefix"):
         return m.group("prefix")
     if m:
         return p.parent.name
-    return p.stem
+    return stem
 
 
 def pedestrian_twin(vehicle_path: str | Path) -> Path | None:

@@ -1,0 +1,251 @@
+"""Scenario ids -> generator configs (lightweight: no highway-env import here).
+
+Each thomas-env scenario wraps one highway-env environment (``env_id``) with overrides that turn
+it into a traffic generator rather than an RL task:
+
+* every vehicle, the ego(s) included, is driven by highway-env's IDM + MOBIL model (the egos'
+  action-driven vehicles are replaced by IDM drivers after each reset), so the traffic is
+  multi-agent and reactive; speeds never go below zero;
+* the simulation runs at ``simulation_frequency`` (a multiple of 10 Hz) and every vehicle is
+  recorded every 0.1 s;
+* episodes run for up to ``episode_s`` seconds, until every ego has left the map;
+  vehicles that reach the end of a dead-end lane leave the road (they are no longer recorded);
+  crashed vehicles are removed at once and no case is cut from a window in which one of its
+  agents crashes (or crashes within 1 s after the window);
+* optional entry flows (``spawns``) keep the traffic going on the merge, roundabout and
+  intersection; optional right-of-way regulation (highway-env's ``RegulatedRoad`` yielding,
+  used by its intersection) also runs on the roundabout, whose IDM drivers otherwise collide at
+  the entries about every 10 s.
+
+The scenario ids (highway-env's names, thomas-env's traffic):
+
+===============================  ===============================  ==============================
+id                               highway-env environment          traffic
+===============================  ===============================  ==============================
+``highway-v0``                   ``highway-v0``                   4 lanes, 64 vehicles, 4 egos
+``merge-v0``                     ``merge-generic-v0``             2 lanes + on-ramp, 12 vehicles
+                                                                  + entry flows
+``roundabout-v0``                ``roundabout-generic-v0``        single-lane ring, 11 vehicles
+                                                                  + entry flows, 8 m/s limit
+``intersection-v0``              ``intersection-v0``              4-way, priority road, random
+                                                                  destinations, entry flows
+``intersection-multi-agent-v0``  ``intersection-multi-agent-v0``  as above with 2 egos
+===============================  ===============================  ==============================
+
+``merge-v0`` and ``roundabout-v0`` use highway-env's "generic" variants because they take a
+vehicle count (highway-env's own ``merge-v0`` / ``roundabout-v0`` have 5 vehicles, and the
+latter's entry lanes end 5 to 8 m away from its ring, which a lanelet map cannot connect). The
+ring of ``roundabout-v0`` has one lane because highway-env's two-lane ring makes its IDM drivers
+cut across each other when they exit, and a speed limit of 8 m/s because its entries meet the
+ring at 66 degrees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from thomas_env.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class SpawnLane:
+    """An entry flow: new IDM vehicles enter at the start of one lane.
+
+    Attributes:
+        lane: highway-env lane index ``(from, to, id)``.
+        rate: mean arrivals [veh/s] (a Bernoulli draw every 0.1 s).
+        speed: mean entry speed [m/s] (normal, std ``speed_std``).
+        speed_std: [m/s].
+        longitudinal: mean entry position along the lane [m] (normal, std 1 m, clipped to >= 0).
+        min_gap: no vehicle enters while another is closer than this to the entry point [m].
+        destinations: highway-env nodes a new vehicle is routed to (uniform choice; () keeps
+            the road's default next-lane choice).
+    """
+
+    lane: tuple[str, str, int]
+    rate: float  # [veh/s]
+    speed: float  # [m/s]
+    speed_std: float = 1.0  # [m/s]
+    longitudinal: float = 5.0  # [m]
+    min_gap: float = 15.0  # [m]
+    destinations: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """How one scenario is simulated, recorded, cut into cases and exported as a map.
+
+    Attributes:
+        scenario_id: thomas-env id (file names use it: ``maps/<id>.osm``).
+        env_id: highway-env environment id.
+        env_config: overrides of the highway-env config, as ``(key, value)`` pairs.
+        description: one line for ``list_scenarios``.
+        simulation_frequency: [Hz], a multiple of 10; every vehicle is recorded each 0.1 s.
+        episode_s: longest episode [s].
+        warmup_s: simulated time before the first case window starts [s].
+        stride: frames (0.1 s) between the starts of consecutive case windows of one ego.
+        crop_radius: a case holds the vehicles within this distance of its ego at the last
+            history frame [m].
+        max_agents: most agents in one case (the nearest to the ego are kept).
+        max_predict: most ``tracks_to_predict`` in one case (the nearest to the ego).
+        min_full_agents: a case needs at least this many agents present for all its 40 frames.
+        regulated: run highway-env's right-of-way regulation (``RegulatedRoad``).
+        regulation_frequency: [Hz] of the regulation's conflict checks.
+        spawns: entry flows.
+        speed_limit: if set, every lane's speed limit after each reset [m/s] (IDM target speeds
+            are clipped to it).
+        lane_change: drivers may change lanes (MOBIL); False keeps every driver in its lane.
+        idm: IDM parameter overrides for every driver, as ``(name, value)`` pairs (names of
+            highway-env's ``IDMVehicle`` class attributes, e.g. ``("TIME_WANTED", 1.5)``).
+        lanelet_max_length: highway-env lanes are cut into lanelets of at most this length [m].
+        lane_clip: lanes are exported (and vehicles recorded) only up to this distance from
+            their start [m] (``highway-v0``'s lanes are 10 km long); ``None``: no clip.
+        curve_step: spacing of bound points on curved lanes [m].
+        lanelet_subtype: lanelet2 subtype of the exported lanelets.
+    """
+
+    scenario_id: str
+    env_id: str
+    env_config: tuple = ()
+    description: str = ""
+    simulation_frequency: int = 10  # [Hz]
+    episode_s: float = 60.0  # [s]
+    warmup_s: float = 1.0  # [s]
+    stride: int = 10  # [frames]
+    crop_radius: float = 50.0  # [m]
+    max_agents: int = 16
+    max_predict: int = 40
+    min_full_agents: int = 2
+    regulated: bool = False
+    regulation_frequency: int = 2  # [Hz] (highway-env's default)
+    spawns: tuple[SpawnLane, ...] = ()
+    speed_limit: float | None = None  # [m/s]
+    lane_change: bool = True
+    idm: tuple = ()
+    lanelet_max_length: float = 50.0  # [m]
+    lane_clip: float | None = None  # [m]
+    curve_step: float = 2.0  # [m]
+    lanelet_subtype: str = "road"
+
+    def __post_init__(self) -> None:
+        if self.simulation_frequency < 10 or self.simulation_frequency % 10:
+            raise ConfigError(
+                f"{self.scenario_id}: simulation_frequency must be a multiple of 10 Hz, got "
+                f"{self.simulation_frequency}"
+            )
+        if self.stride < 1:
+            raise ConfigError(f"{self.scenario_id}: stride must be >= 1 frame")
+        if self.max_agents < self.min_full_agents:
+            raise ConfigError(f"{self.scenario_id}: max_agents < min_full_agents")
+
+    @property
+    def env_config_dict(self) -> dict:
+        """The highway-env config overrides, with 10 Hz policy and the simulation frequency."""
+        cfg = dict(self.env_config)
+        cfg["simulation_frequency"] = self.simulation_frequency
+        cfg["policy_frequency"] = 10
+        return cfg
+
+
+_RING_DESTS = ("exr", "sxr", "nxr", "wxr")
+_CROSS_DESTS = ("o0", "o1", "o2", "o3")
+
+#: scenario id -> config.
+SCENARIOS: dict[str, ScenarioConfig] = {
+    "highway-v0": ScenarioConfig(
+        scenario_id="highway-v0",
+        env_id="highway-v0",
+        env_config=(("lanes_count", 4), ("vehicles_count", 60), ("controlled_vehicles", 4),
+                    ("vehicles_density", 2.0)),
+        description="4-lane highway, 64 IDM/MOBIL vehicles, 4 egos spread through traffic",
+        episode_s=40.0,
+        warmup_s=5.0,
+        stride=10,
+        crop_radius=50.0,
+        lanelet_max_length=50.0,
+        lane_clip=2500.0,
+        lanelet_subtype="highway",
+    ),
+    "merge-v0": ScenarioConfig(
+        scenario_id="merge-v0",
+        env_id="merge-generic-v0",
+        env_config=(("lanes_count", 2), ("vehicles_count", 10)),
+        description="2-lane highway with an on-ramp merge, 12 vehicles plus entry flows",
+        episode_s=40.0,
+        warmup_s=1.0,
+        stride=10,
+        crop_radius=50.0,
+        spawns=(
+            SpawnLane(("a", "b", 0), rate=0.25, speed=28.0, speed_std=2.0, min_gap=25.0),
+            SpawnLane(("a", "b", 1), rate=0.25, speed=28.0, speed_std=2.0, min_gap=25.0),
+            SpawnLane(("j", "k", 0), rate=0.15, speed=20.0, speed_std=2.0, min_gap=25.0),
+        ),
+        lanelet_subtype="highway",
+    ),
+    "roundabout-v0": ScenarioConfig(
+        scenario_id="roundabout-v0",
+        env_id="roundabout-generic-v0",
+        env_config=(("vehicles_count", 10), ("roundabout_lanes", 1)),
+        description="single-lane roundabout with 4 two-way legs, 11 vehicles plus entry flows",
+        episode_s=40.0,
+        warmup_s=1.0,
+        stride=10,
+        crop_radius=50.0,
+        speed_limit=8.0,
+        regulated=True,
+        regulation_frequency=2,
+        spawns=tuple(
+            SpawnLane((f"{leg}er", f"{leg}es", 0), rate=0.08, speed=12.0, speed_std=2.0,
+                      longitudinal=5.0, min_gap=20.0, destinations=_RING_DESTS)
+            for leg in ("s", "e", "n", "w")
+        ),
+        lanelet_max_length=30.0,
+    ),
+    "intersection-v0": ScenarioConfig(
+        scenario_id="intersection-v0",
+        env_id="intersection-v0",
+        env_config=(("destination", None), ("initial_vehicle_count", 10)),
+        description="4-way unsignalised intersection with a priority road, entry flows",
+        episode_s=40.0,
+        warmup_s=1.0,
+        stride=10,
+        crop_radius=50.0,
+        regulated=True,
+        regulation_frequency=2,
+        spawns=tuple(
+            SpawnLane((f"o{k}", f"ir{k}", 0), rate=0.15, speed=8.0, speed_std=1.0,
+                      destinations=tuple(d for d in _CROSS_DESTS if d != f"o{k}"))
+            for k in range(4)
+        ),
+        lanelet_max_length=30.0,
+    ),
+    "intersection-multi-agent-v0": ScenarioConfig(
+        scenario_id="intersection-multi-agent-v0",
+        env_id="intersection-multi-agent-v0",
+        env_config=(("destination", None), ("initial_vehicle_count", 10),
+                    ("controlled_vehicles", 2)),
+        description="intersection-v0 with two egos (highway-env's multi-agent intersection)",
+        episode_s=40.0,
+        warmup_s=1.0,
+        stride=10,
+        crop_radius=50.0,
+        regulated=True,
+        regulation_frequency=2,
+        spawns=tuple(
+            SpawnLane((f"o{k}", f"ir{k}", 0), rate=0.15, speed=8.0, speed_std=1.0,
+                      destinations=tuple(d for d in _CROSS_DESTS if d != f"o{k}"))
+            for k in range(4)
+        ),
+        lanelet_max_length=30.0,
+    ),
+}
+
+
+def get_scenario(scenario_id: str) -> ScenarioConfig:
+    """The config of ``scenario_id``; :class:`ConfigError` listing the known ids otherwise."""
+    try:
+        return SCENARIOS[scenario_id]
+    except KeyError:
+        raise ConfigError(
+            f"unknown scenario {scenario_id!r}; choose one of {', '.join(SCENARIOS)}"
+        ) from None

@@ -1,0 +1,90 @@
+"""The bundled default data (scenarios/data): present, small enough, large enough, readable by
+the INTERACTION readers, and reproduced byte for byte by the generator."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import pytest
+
+import scenarios
+from scenarios import DEFAULT_DATA, default_data_dir
+from scenarios.files import case_file_path, map_path
+
+DATA = default_data_dir()
+REGENERATE = "regenerate it with `thomas-env generate --default`"
+
+
+def _need_data() -> None:
+    missing = [s.relpath for s in DEFAULT_DATA if not (DATA / s.relpath).is_file()]
+    assert not missing, f"bundled data missing in {DATA}: {missing}; {REGENERATE}"
+
+
+def _plain_copy(spec, tmp_path: Path) -> Path:
+    """The case file decompressed under its INTERACTION name (``<scenario>_<split>.csv``)."""
+    out = tmp_path / f"{spec.scenario}_{spec.split}.csv"
+    out.write_bytes(gzip.decompress((DATA / spec.relpath).read_bytes()))
+    return out
+
+
+def test_layout_and_size():
+    _need_data()
+    assert default_data_dir().name == "data" and DATA.parent.name == "scenarios"
+    for sid in scenarios.DEFAULT_SCENARIOS:
+        assert map_path(DATA, sid).is_file()
+    for spec in DEFAULT_DATA:
+        assert DATA / spec.relpath == case_file_path(DATA, spec.scenario, spec.split, True)
+    total = sum(p.stat().st_size for p in DATA.rglob("*") if p.is_file())
+    assert total < 20 * 2**20, f"bundled data is {total / 2**20:.1f} MiB"
+    train = sum(s.cases for s in DEFAULT_DATA if s.split == "train")
+    val = sum(s.cases for s in DEFAULT_DATA if s.split == "val")
+    assert train >= 2000 and val >= 500
+
+
+def test_every_file_reads_back(tmp_path):
+    from thomas_env.data.interaction import read_case_file
+    from thomas_env.data.osm import read_osm
+    from thomas_env.data.report import LoadReport
+
+    _need_data()
+    maps = {sid: read_osm(map_path(DATA, sid)) for sid in scenarios.DEFAULT_SCENARIOS}
+    for sid, g in maps.items():
+        assert g.num_lanelets > 0 and len(g.successors) > 0, sid
+    for spec in DEFAULT_DATA:
+        report = LoadReport()
+        scenes = read_case_file(_plain_copy(spec, tmp_path), lanes=maps[spec.scenario],
+                                report=report)
+        assert len(scenes) == spec.cases, spec.relpath
+        assert report.rows_read == report.rows_loaded
+        assert [s.source.case_id for s in scenes] == list(range(1, spec.cases + 1))
+        for s in scenes:
+            assert s.num_steps == 40 and s.history_steps == 10
+            assert s.trajectory.valid.all(axis=1).sum() >= 2
+            assert s.tracks_to_predict.sum() >= 2
+        assert {s.source.scenario for s in scenes} == {spec.scenario}
+
+
+def test_load_scenes_reads_the_default_data():
+    """``load_scenes()`` without a path is the bundled data (needs ``.csv.gz`` support)."""
+    from thomas_env.data import load_scenes
+
+    _need_data()
+    val = load_scenes(None, split="val")
+    assert len(val) == sum(s.cases for s in DEFAULT_DATA if s.split == "val")
+    assert all(s.lanes.num_lanelets > 0 for s in val)
+
+
+@pytest.mark.slow
+def test_regenerating_one_split_is_byte_identical(tmp_path):
+    pytest.importorskip("highway_env")
+    from scenarios.files import generate_split
+
+    _need_data()
+    spec = min((s for s in DEFAULT_DATA),
+               key=lambda s: (s.cases, (DATA / s.relpath).stat().st_size))
+    files = generate_split(spec, tmp_path)
+    assert {f["kind"] for f in files} == {"map", spec.split}
+    for rel in (spec.relpath, f"maps/{spec.scenario}.osm"):
+        new, old = (tmp_path / rel).read_bytes(), (DATA / rel).read_bytes()
+        assert new == old, f"{rel} differs from the shipped file; {REGENERATE}"

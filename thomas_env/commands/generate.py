@@ -1,0 +1,110 @@
+"""``thomas-env generate``: highway-env scenes written as INTERACTION case files + lanelet2 maps.
+
+* ``thomas-env generate --scenario NAME --cases N --seed S --out DIR [--split train|val]
+  [--gzip]`` writes ``DIR/maps/NAME.osm`` and ``DIR/<split>/NAME_<split>.csv`` (``.csv.gz``
+  with ``--gzip``). The same command twice gives identical files.
+* ``thomas-env generate --default [--out DIR]`` regenerates the bundled default data
+  (:data:`scenarios.DEFAULT_DATA`: train and val splits of four scenario types, fixed seeds)
+  byte for byte; without ``--out`` it rewrites the bundled folder in place.
+* ``thomas-env generate --list`` lists the scenario ids.
+
+Progress goes to stderr; ``--json`` prints one JSON object on stdout: ``files`` (path, kind,
+bytes, cases, agents, rows), ``cases``, ``agents``, ``bytes``, ``seconds``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import typer
+
+from thomas_env.errors import ConfigError
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+class _Progress:
+    """Prints ``label: done/total cases`` to stderr at each tenth of the way and at the end."""
+
+    def __init__(self) -> None:
+        self.shown: dict[str, int] = {}
+
+    def __call__(self, label: str, done: int, total: int) -> None:
+        step = max(1, total // 10)
+        last = self.shown.get(label, -step)
+        if done >= total or done - last >= step:
+            if self.shown.get(label) != done:
+                _stderr(f"  {label}: {done}/{total} cases")
+            self.shown[label] = done
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("generate")
+    def generate(
+        scenario: str = typer.Option(None, "--scenario", help="Scenario id (see --list)."),
+        cases: int = typer.Option(100, "--cases", help="Number of cases to generate."),
+        seed: int = typer.Option(0, "--seed", help="Generator seed."),
+        out: Path = typer.Option(None, "--out", help="Output folder (maps/, train/, val/)."),
+        split: str = typer.Option("train", "--split", help="train or val."),
+        gzip_out: bool = typer.Option(False, "--gzip", help="Write the case file as .csv.gz."),
+        default: bool = typer.Option(
+            False, "--default", help="Regenerate the bundled default data (all splits)."),
+        list_only: bool = typer.Option(False, "--list", help="List the scenario ids."),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    ) -> None:
+        """Generate highway-env scenes as INTERACTION case files and a lanelet2 map."""
+        import scenarios
+
+        if list_only:
+            rows = [{"id": sid, "env_id": cfg.env_id, "description": cfg.description}
+                    for sid, cfg in scenarios.SCENARIOS.items()]
+            if json_out:
+                typer.echo(json.dumps({"scenarios": rows}))
+            else:
+                for r in rows:
+                    typer.echo(f"{r['id']:<30} {r['env_id']:<30} {r['description']}")
+            return
+        from scenarios import files as sf
+
+        t0 = time.perf_counter()
+        if default:
+            if scenario is not None:
+                raise ConfigError("--default regenerates every scenario: drop --scenario")
+            target = scenarios.default_data_dir() if out is None else out
+            _stderr(f"regenerating the default data in {target}")
+            show = _Progress()
+            files = sf.generate_default(
+                target, progress=lambda spec, done, total: show(spec.relpath, done, total))
+        else:
+            if scenario is None:
+                raise ConfigError("give --scenario NAME (see --list) or --default")
+            if out is None:
+                raise ConfigError("give --out DIR for the generated files")
+            scenarios.get_scenario(scenario)
+            _stderr(f"generating {cases} {split} cases of {scenario} (seed {seed}) in {out}")
+
+            show = _Progress()
+            files = sf.generate_files(
+                scenario, cases, seed, out, split=split, compress=gzip_out,
+                progress=lambda done, total: show(scenario, done, total))
+        seconds = time.perf_counter() - t0
+        summary = {
+            "files": files,
+            "cases": int(sum(f.get("cases", 0) for f in files)),
+            "agents": int(sum(f.get("agents", 0) for f in files)),
+            "bytes": int(sum(f["bytes"] for f in files)),
+            "seconds": round(seconds, 2),
+        }
+        if json_out:
+            typer.echo(json.dumps(summary))
+        else:
+            for f in files:
+                extra = f", {f['cases']} cases, {f['agents']} agents" if "cases" in f else ""
+                typer.echo(f"{f['path']}: {f['bytes']:,} bytes{extra}")
+            typer.echo(f"{summary['cases']} cases, {summary['bytes']:,} bytes in "
+                       f"{seconds:.1f} s")
