@@ -1,1 +1,43 @@
-"""thomas_env/evaluation."""
+"""Evaluation runner, results and report tables.
+
+::
+
+    from thomas_env.evaluation import evaluate
+    result = evaluate(["constant-velocity-v0", "kinematic-ctra-v0"], scenes, k=6)
+    print(result.to_json())           # fractions; see thomas_env.evaluation.results
+    result.write("out/")              # results.md / .csv / .json and cases.jsonl
+"""
+
+from thomas_env.evaluation.report import rich_table, to_csv, to_markdown
+from thomas_env.evaluation.results import (
+    JOINT,
+    MARGINAL,
+    RATES,
+    TABLE_METRICS,
+    EvaluationResult,
+    PredictorResult,
+)
+from thomas_env.evaluation.runner import (
+    BACKENDS,
+    EvaluationConfig,
+    evaluate,
+    predict_scenes,
+    score_chunk,
+)
+
+__all__ = [
+    "BACKENDS",
+    "JOINT",
+    "MARGINAL",
+    "RATES",
+    "TABLE_METRICS",
+    "EvaluationConfig",
+    "EvaluationResult",
+    "PredictorResult",
+    "evaluate",
+    "predict_scenes",
+    "rich_table",
+    "score_chunk",
+    "to_csv",
+    "to_markdown",
+]

@@ -1,1 +1,10 @@
-"""thomas_env/testing."""
+"""Conformance checks shipped to users, and small synthetic scenes.
+
+* :func:`check_predictor` -- test a predictor plugin against the contract in one call.
+* :func:`synthetic_scene` -- a reproducible multi-agent scene on straight lanes.
+"""
+
+from thomas_env.testing.predictor_checks import check_predictor, default_check_scenes
+from thomas_env.testing.synthetic import straight_lanes, synthetic_scene
+
+__all__ = ["check_predictor", "default_check_scenes", "straight_lanes", "synthetic_scene"]

@@ -1,0 +1,141 @@
+"""``thomas_env.testing.check_predictor``: passes for the baselines, names the field otherwise."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from predictors.constant_velocity import ConstantVelocityPredictor
+from predictors.kinematic import CTRAPredictor
+from thomas_env.datatypes import JointPrediction, Snapshot
+from thomas_env.errors import PredictorError
+from thomas_env.predictor import Predictor, predictor_from_function
+from thomas_env.testing import check_predictor, default_check_scenes, synthetic_scene
+
+
+def _cv(snap: Snapshot) -> JointPrediction:
+    return ConstantVelocityPredictor().predict(snap)
+
+
+class Broken(Predictor):
+    """Constant velocity with one deliberate contract violation."""
+
+    num_modes = 1
+
+    def __init__(self, fault: str) -> None:
+        self.fault = fault
+        self.name = f"broken-{fault}"
+        self._calls = 0
+
+    def predict(self, snap: Snapshot) -> JointPrediction:
+        good = _cv(snap)
+        tr = good.trajectories
+        f = self.fault
+        if f == "shape":
+            return dataclasses.replace(good, trajectories=tr[:, :, :-1], yaw=None)
+        if f == "nan":
+            bad = tr.copy()
+            bad[0, 0, 5, 1] = np.nan
+            return dataclasses.replace(good, trajectories=bad)
+        if f == "probabilities":
+            return dataclasses.replace(good, probabilities=np.array([0.7]))
+        if f == "modes":
+            return JointPrediction(trajectories=np.concatenate([tr, tr]),
+                                   probabilities=np.array([0.5, 0.5]))
+        if f == "random":
+            self._calls += 1
+            return dataclasses.replace(good, trajectories=tr + 1e-3 * self._calls)
+        if f == "order":
+            return dataclasses.replace(good, trajectories=tr[:, ::-1], yaw=good.yaw[:, ::-1])
+        if f == "frame":
+            return dataclasses.replace(good, trajectories=tr - tr[:, :, :1])
+        if f == "raises":
+            raise RuntimeError("model exploded")
+        if f == "mutates":
+            snap.history.x[:] += 1.0
+            return good
+        if f == "drops":
+            return dataclasses.replace(good, agent_valid=np.zeros(snap.num_agents, bool))
+        if f == "type":
+            return tr
+        raise AssertionError(f)
+
+
+class BadBatch(Predictor):
+    """``predict`` is fine, ``predict_batch`` returns the snapshots' predictions reversed."""
+
+    name = "bad-batch"
+
+    def predict(self, snap):
+        return _cv(snap)
+
+    def predict_batch(self, snaps):
+        return [self.predict(s) for s in snaps][::-1]
+
+
+def test_baselines_pass():
+    check_predictor(ConstantVelocityPredictor())
+    check_predictor(CTRAPredictor())
+    check_predictor("kinematic-ctra-v0")
+    check_predictor(predictor_from_function(_cv, name="cv-fn"))
+
+
+def test_default_scenes_cover_the_edge_cases():
+    scenes = default_check_scenes()
+    for s in scenes:
+        s.validate()
+    now = [s.trajectory.valid[:, s.current_step] for s in scenes]
+    assert any((s.agents.types == "pedestrian").any() for s in scenes)
+    assert any((~v).any() for v in now)  # someone absent at the current step
+    # someone seen in the history but gone at the current step
+    assert any(
+        (s.trajectory.valid[:, : s.current_step].any(1) & ~v).any()
+        for s, v in zip(scenes, now, strict=True)
+    )
+    assert any(s.lanes.num_lanelets == 0 for s in scenes)
+    assert any(s.num_agents == 1 for s in scenes)
+
+
+@pytest.mark.parametrize(
+    "fault, field",
+    [
+        ("shape", "trajectories"),
+        ("nan", "trajectories"),
+        ("probabilities", "probabilities"),
+        ("modes", "num_modes"),
+        ("random", "trajectories"),
+        ("order", "trajectories"),
+        ("frame", "trajectories"),
+        ("raises", "predict"),
+        ("mutates", "snapshot.history.x"),
+        ("drops", "agent_valid"),
+        ("type", "predict"),
+    ],
+)
+def test_broken_predictor_is_named_with_its_field(fault, field):
+    p = Broken(fault)
+    with pytest.raises(PredictorError) as info:
+        check_predictor(p)
+    err = info.value
+    assert err.predictor == f"broken-{fault}"
+    assert err.field == field
+    assert f"broken-{fault}" in str(err) and field in str(err)
+    assert err.case is not None
+
+
+def test_predict_batch_must_agree_with_predict():
+    with pytest.raises(PredictorError) as info:
+        check_predictor(BadBatch())
+    assert info.value.predictor == "bad-batch"
+    assert info.value.field in ("trajectories", "agent_valid", "yaw")
+    assert "predict_batch" in str(info.value)
+
+
+def test_custom_scenes_are_used():
+    # one agent entering late only: a predictor forecasting nobody passes (nothing to forecast)
+    scene = synthetic_scene(num_agents=1, seed=5)
+    check_predictor(ConstantVelocityPredictor(), scenes=[scene])
+    with pytest.raises(PredictorError, match="trajectories"):
+        check_predictor(Broken("nan"), scenes=[scene])

@@ -1,0 +1,346 @@
+"""Evaluation runner and the ``evaluate`` / ``benchmark`` commands."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import io
+import json
+
+import numpy as np
+import pytest
+
+import thomas_env
+import thomas_env.data as data_mod
+from predictors.constant_velocity import ConstantVelocityPredictor
+from predictors.kinematic import CTRAPredictor
+from thomas_env.cli import main
+from thomas_env.datatypes import JointPrediction, Snapshot
+from thomas_env.errors import ConfigError, PredictorError
+from thomas_env.evaluation import TABLE_METRICS, evaluate
+from thomas_env.metrics import MetricConfig, aggregate, build_inputs, compute_metrics
+from thomas_env.predictor import Predictor, predictor_from_function
+from thomas_env.testing import synthetic_scene
+
+KEYS = ("minADE", "minFDE", "MR", "minSADE", "minSFDE", "SMR", "SCR", "cSMR")
+RATE_KEYS = ("MR", "SMR", "SCR", "cSMR")
+
+
+def make_scenes(n: int = 7):
+    return [
+        synthetic_scene(num_agents=3 + (i % 5), seed=i, with_pedestrian=i % 2 == 0)
+        for i in range(n)
+    ]
+
+
+@pytest.fixture
+def scenes():
+    return make_scenes()
+
+
+class NaNOn(Predictor):
+    """Constant velocity, but NaN for the case ``bad_case``."""
+
+    name = "nan-on-case"
+
+    def __init__(self, bad_case: str = "synthetic/4") -> None:
+        self.bad_case = bad_case
+        self._cv = ConstantVelocityPredictor()
+
+    def predict(self, snap: Snapshot) -> JointPrediction:
+        p = self._cv.predict(snap)
+        if snap.scene_id == self.bad_case:
+            tr = p.trajectories.copy()
+            tr[0, 0, -1, 0] = np.nan
+            return JointPrediction(trajectories=tr, probabilities=p.probabilities)
+        return p
+
+
+class RaisesOn(NaNOn):
+    name = "raises-on-case"
+
+    def predict(self, snap):
+        if snap.scene_id == self.bad_case:
+            raise ValueError("boom")
+        return self._cv.predict(snap)
+
+
+@pytest.fixture
+def fake_data(monkeypatch, scenes):
+    """Make ``thomas_env.data.load_scenes`` return the synthetic scenes (records the call)."""
+    calls = []
+
+    def load(path=None, *, split="val", max_cases=None, **kw):
+        calls.append({"path": path, "split": split, "max_cases": max_cases})
+        return scenes if max_cases is None else scenes[:max_cases]
+
+    monkeypatch.setattr(data_mod, "load_scenes", load, raising=False)
+    return calls
+
+
+@pytest.mark.parametrize("collision", ["circles", "boxes"])
+def test_runner_matches_compute_metrics(scenes, collision):
+    preds = {"cv": ConstantVelocityPredictor(), "ctra": CTRAPredictor()}
+    res = evaluate(list(preds.values()), scenes, collision=collision, batch_size=3,
+                   progress=False)
+    assert [r.predictor for r in res.results] == ["constant-velocity-v0", "kinematic-ctra-v0"]
+    for r, p in zip(res.results, preds.values(), strict=True):
+        direct = p.predict_batch([Snapshot.from_scene(s) for s in scenes])
+        values = compute_metrics(build_inputs(scenes, direct, k=6),
+                                 MetricConfig(k=6, collision=collision))
+        expect = aggregate(values)
+        summary = r.summary()
+        for name, mv in values.items():
+            np.testing.assert_allclose(r.values[name], mv.value, atol=1e-12)
+            np.testing.assert_array_equal(r.valid[name], mv.valid)
+            if np.isnan(expect[name]):
+                assert np.isnan(summary[name])
+            else:
+                assert summary[name] == pytest.approx(expect[name], abs=1e-12)
+        assert r.num_cases == expect["cases"] == len(scenes)
+        assert r.case_ids == tuple(s.scene_id for s in scenes)
+        assert (r.ms_per_case >= 0).all() and len(r.ms_per_case) == len(scenes)
+    assert res.kernel == collision
+    assert res.rows()[0]["notes"]["SCR"].startswith(f"kernel={collision}")
+
+
+def test_multimodal_baseline_beats_constant_velocity_on_accelerating_agents(scenes):
+    # synthetic agents have constant accelerations: CTRA's nominal mode tracks them
+    rows = {r["predictor"]: r for r in evaluate(
+        ["constant-velocity-v0", "kinematic-ctra-v0"], scenes, progress=False).rows()}
+    assert rows["kinematic-ctra-v0"]["minFDE"] < rows["constant-velocity-v0"]["minFDE"]
+    assert rows["kinematic-ctra-v0"]["num_modes"] == 6
+
+
+def test_nan_prediction_names_predictor_case_and_field(scenes):
+    with pytest.raises(PredictorError) as info:
+        evaluate([NaNOn()], scenes, batch_size=4, progress=False)
+    e = info.value
+    assert (e.predictor, e.case, e.field) == ("nan-on-case", "synthetic/4", "trajectories")
+    assert "NaN" in str(e) and "synthetic/4" in str(e) and "nan-on-case" in str(e)
+
+
+def test_raising_predictor_is_wrapped_with_predictor_and_case(scenes):
+    with pytest.raises(PredictorError) as info:
+        evaluate([RaisesOn()], scenes, batch_size=4, progress=False)
+    e = info.value
+    assert (e.predictor, e.case) == ("raises-on-case", "synthetic/4")
+    assert "ValueError" in str(e) and "boom" in str(e)
+
+
+def test_wrong_number_of_predictions(scenes):
+    class Short(ConstantVelocityPredictor):
+        name = "short-batch"
+
+        def predict_batch(self, snaps):
+            return super().predict_batch(snaps)[:-1]
+
+    with pytest.raises(PredictorError) as info:
+        evaluate([Short()], scenes, progress=False)
+    assert info.value.field == "predict_batch" and info.value.predictor == "short-batch"
+
+
+def test_bad_settings_raise_config_error(scenes):
+    with pytest.raises(ConfigError):
+        evaluate(["constant-velocity-v0"], [], progress=False)
+    with pytest.raises(ConfigError):
+        evaluate(["constant-velocity-v0"], scenes, collision="spheres", progress=False)
+    with pytest.raises(ConfigError):
+        evaluate(["no-such-predictor-v0"], scenes, progress=False)
+    with pytest.raises(ConfigError):
+        evaluate(["constant-velocity-v0"], scenes, backend="mpi", progress=False)
+
+
+def test_repeated_names_stay_distinct(scenes):
+    res = evaluate([CTRAPredictor(), CTRAPredictor(modes=((0.0, 0.0),))], scenes, progress=False)
+    assert [r.predictor for r in res.results] == ["kinematic-ctra-v0", "kinematic-ctra-v0#2"]
+
+
+def test_process_pool_gives_the_sequential_numbers(scenes):
+    seq = evaluate(["constant-velocity-v0", "kinematic-ctra-v0"], scenes, batch_size=2,
+                   progress=False)
+    par = evaluate(["constant-velocity-v0", "kinematic-ctra-v0"], scenes, batch_size=2,
+                   workers=2, progress=False)
+    assert par.settings["backend"] == "process"
+    for a, b in zip(seq.results, par.results, strict=True):
+        for name in a.values:
+            np.testing.assert_array_equal(a.values[name], b.values[name])
+            np.testing.assert_array_equal(a.valid[name], b.valid[name])
+
+
+def test_process_pool_keeps_predictor_error_fields(scenes):
+    with pytest.raises(PredictorError) as info:
+        evaluate([NaNOn()], scenes, batch_size=2, workers=2, progress=False)
+    assert (info.value.predictor, info.value.case, info.value.field) == (
+        "nan-on-case", "synthetic/4", "trajectories")
+
+
+def test_unpicklable_predictor_with_workers_is_a_config_error(scenes):
+    p = predictor_from_function(lambda s: ConstantVelocityPredictor().predict(s), name="lam")
+    with pytest.raises(ConfigError, match="workers"):
+        evaluate([p], scenes, workers=2, progress=False)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
+def test_ray_backend_without_ray_says_so(scenes):
+    with pytest.raises(ConfigError, match="Ray"):
+        evaluate(["constant-velocity-v0"], scenes, backend="ray", progress=False)
+
+
+def test_ray_backend_matches_sequential(scenes):
+    pytest.importorskip("ray")
+    seq = evaluate(["kinematic-ctra-v0"], scenes, progress=False)
+    par = evaluate(["kinematic-ctra-v0"], scenes, backend="ray", workers=2, batch_size=3,
+                   progress=False)
+    for name in seq.results[0].values:
+        np.testing.assert_array_equal(seq.results[0].values[name], par.results[0].values[name])
+
+
+def test_outputs_parse(tmp_path, scenes):
+    res = evaluate(["constant-velocity-v0", "kinematic-ctra-v0"], scenes, progress=False)
+    paths = res.write(tmp_path / "out")
+    obj = json.loads(paths["json"].read_text())
+    assert [r["predictor"] for r in obj["results"]] == [r.predictor for r in res.results]
+    rows = list(csv.DictReader(io.StringIO(paths["csv"].read_text())))
+    assert len(rows) == 2
+    assert float(rows[1]["minFDE"]) == pytest.approx(obj["results"][1]["minFDE"])
+    md = paths["markdown"].read_text()
+    assert "| predictor |" in md and "MR [%]" in md and "minSADE [m]" in md
+    lines = paths["cases"].read_text().splitlines()
+    assert len(lines) == 2 * len(scenes)
+    recs = [json.loads(x) for x in lines]
+    assert {r["case"] for r in recs} == {s.scene_id for s in scenes}
+    # per-case lines average back to the summary
+    ctra = [r["minADE"] for r in recs if r["predictor"] == "kinematic-ctra-v0"]
+    assert np.mean(ctra) == pytest.approx(obj["results"][1]["minADE"])
+
+
+def test_markdown_shows_rates_in_percent(scenes):
+    from thomas_env.evaluation import to_markdown
+
+    res = evaluate(["constant-velocity-v0"], scenes, progress=False)
+    row = next(line for line in to_markdown(res).splitlines()
+               if line.startswith("| constant-velocity-v0"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3] == f"{100 * res.rows()[0]['MR']:.1f}"
+    assert cells[1] == f"{res.rows()[0]['minADE']:.2f}"
+
+
+# ------------------------------------------------------------------------- CLI
+
+
+def _one_json(capsys) -> dict:
+    out = capsys.readouterr().out
+    obj = json.loads(out)  # exactly one object: json.loads fails on trailing text
+    assert out.strip().count("\n") == 0
+    return obj
+
+
+def test_evaluate_json_shape(fake_data, capsys):
+    code = main(["evaluate", "--predictor", "constant-velocity-v0", "--predictor",
+                 "kinematic-ctra-v0", "--json", "--max-cases", "5", "--no-progress"])
+    assert code == 0
+    obj = _one_json(capsys)
+    assert fake_data[-1] == {"path": None, "split": "val", "max_cases": 5}
+    assert [r["predictor"] for r in obj["results"]] == ["constant-velocity-v0",
+                                                         "kinematic-ctra-v0"]
+    for r in obj["results"]:
+        assert r["cases"] == 5
+        for key in KEYS:
+            assert isinstance(r[key], float)
+        for key in RATE_KEYS:
+            assert 0.0 <= r[key] <= 1.0
+        assert r["kernel"] == "circles"
+    assert obj["kernel"] == "circles"
+    assert obj["settings"]["k"] == 6 and obj["settings"]["split"] == "val"
+    assert set(TABLE_METRICS) == set(KEYS)
+
+
+def test_evaluate_options_reach_the_runner(fake_data, capsys, tmp_path):
+    code = main(["evaluate", "-p", "kinematic-ctra-v0", "--data", str(tmp_path), "--split",
+                 "train", "--k", "1", "--collision", "boxes", "--future-steps", "20", "--json"])
+    assert code == 0
+    obj = _one_json(capsys)
+    assert fake_data[-1]["path"] == str(tmp_path) and fake_data[-1]["split"] == "train"
+    assert obj["kernel"] == "boxes" and obj["settings"]["k"] == 1
+    assert obj["settings"]["future_steps"] == 20
+    assert obj["results"][0]["notes"]["SCR"].startswith("kernel=boxes")
+
+
+def test_evaluate_table_and_out_files(fake_data, capsys, tmp_path):
+    out = tmp_path / "res"
+    code = main(["evaluate", "-p", "constant-velocity-v0", "--out", str(out), "--no-progress"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "constant-velocity-v0" in text and "[%]" in text and "circles" in text
+    for name in ("results.md", "results.csv", "results.json", "cases.jsonl"):
+        assert (out / name).is_file()
+    json.loads((out / "results.json").read_text())
+    assert len((out / "cases.jsonl").read_text().splitlines()) == 7
+
+
+def test_evaluate_predictor_error_is_one_line_exit_2(fake_data, capsys):
+    thomas_env.register_predictor("nan-on-case-v0", entry_point=NaNOn, override=True)
+    code = main(["evaluate", "-p", "nan-on-case-v0", "--json", "--no-progress"])
+    assert code == 2
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    err = cap.err.strip().splitlines()[-1]
+    assert err.startswith("error:") and "nan-on-case-v0" in err and "synthetic/4" in err
+    assert "trajectories" in err
+
+
+def test_benchmark_runs_every_loadable_builtin(fake_data, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = main(["benchmark", "--json", "--no-progress", "--max-cases", "3"])
+    assert code == 0
+    obj = _one_json(capsys)
+    from thomas_env.predictor import BUILTINS
+
+    got = [r["predictor"] for r in obj["results"]]
+    skipped = [s["predictor"] for s in obj["skipped"]]
+    assert sorted(got + skipped) == sorted(BUILTINS)
+    assert {"constant-velocity-v0", "kinematic-ctra-v0"} <= set(got)
+    assert fake_data[-1]["path"] is None and fake_data[-1]["split"] == "val"
+    assert (tmp_path / "benchmark-out" / "results.json").is_file()
+    for r in obj["results"]:
+        assert all(k in r for k in KEYS) and r["cases"] == 3
+
+
+# ------------------------------------------------------------------ real files
+
+
+def test_evaluate_on_interaction_track_file(interaction_tracks, capsys, tmp_path):
+    code = main(["evaluate", "-p", "constant-velocity-v0", "--data", str(interaction_tracks),
+                 "--json", "--no-progress", "--out", str(tmp_path)])
+    assert code == 0
+    obj = _one_json(capsys)
+    (row,) = obj["results"]
+    assert row["predictor"] == "constant-velocity-v0" and row["cases"] >= 1
+    recs = [json.loads(x) for x in (tmp_path / "cases.jsonl").read_text().splitlines()]
+    assert len(recs) == row["cases"]
+    # the file's first windows hold one car at a constant 10 m/s along +x: CV is exact there
+    single = [r for r in recs if r["agents"] == 1]
+    assert single and all(r["minADE"] == pytest.approx(0.0, abs=1e-9) for r in single)
+
+
+def test_benchmark_on_bundled_default_data(capsys, tmp_path):
+    import scenarios
+
+    if not hasattr(scenarios, "default_data_dir"):
+        pytest.skip("scenarios.default_data_dir() is not available yet")
+    from pathlib import Path
+
+    root = Path(scenarios.default_data_dir())
+    if not (root / "val").is_dir():
+        pytest.skip(f"bundled default data has no val/ folder at {root}")
+    code = main(["benchmark", "--json", "--no-progress", "--max-cases", "8",
+                 "--out", str(tmp_path / "b")])
+    assert code == 0
+    obj = _one_json(capsys)
+    got = {r["predictor"]: r for r in obj["results"]}
+    assert {"constant-velocity-v0", "kinematic-ctra-v0"} <= set(got)
+    for r in got.values():
+        assert 1 <= r["cases"] <= 8
+        assert all(isinstance(r[k], float) for k in KEYS)
+    assert (tmp_path / "b" / "cases.jsonl").is_file()

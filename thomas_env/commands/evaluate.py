@@ -1,0 +1,207 @@
+"""``thomas-env evaluate`` and ``thomas-env benchmark``: score predictors on logged cases.
+
+Both print the paper's Table 1 layout (marginal minADE, minFDE, MR; joint minSADE, minSFDE, SMR,
+SCR, cSMR; kernel, cases, ms/scene) with rates in percent; ``--json`` prints exactly one JSON
+object on stdout instead (rates as fractions), ``--out DIR`` writes ``results.md``,
+``results.csv``, ``results.json`` and ``cases.jsonl``. Progress and notes go to stderr.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from thomas_env.errors import ConfigError, ThomasEnvError
+
+DATA_HELP = (
+    "Scene files or directory (INTERACTION v1.2 layout, Argoverse 2, generated); "
+    "omit or 'default' for the bundled default data."
+)
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def load_eval_scenes(data: str | None, split: str, max_cases: int | None) -> tuple[list, str]:
+    """Scenes to evaluate and a description of where they came from.
+
+    Args:
+        data: path, or None / ``"default"`` for the bundled default data.
+        split: ``train`` / ``val`` / ``test`` sub-folder (INTERACTION layout).
+        max_cases: keep at most this many cases (None: all).
+    """
+    from thomas_env import data as data_mod
+
+    if max_cases is not None and max_cases < 1:
+        raise ConfigError(f"--max-cases must be >= 1, got {max_cases}")
+    path = None if data in (None, "", "default") else data
+    _err(f"loading {split} scenes from {path or 'the bundled default data'}")
+    scenes = list(data_mod.load_scenes(path, split=split, max_cases=max_cases))
+    if max_cases is not None:
+        scenes = scenes[:max_cases]
+    if not scenes:
+        raise ConfigError(f"no scenes found in {data or 'the default data'} (split {split!r})")
+    if path is None:
+        try:
+            where = f"default ({data_mod.default_data_dir()})"
+        except (ThomasEnvError, AttributeError):
+            where = "default"
+    else:
+        where = str(path)
+    return scenes, where
+
+
+def _run_and_report(
+    predictors: list,
+    scenes: list,
+    *,
+    where: str,
+    split: str,
+    k: int,
+    collision: str,
+    miss: str,
+    miss_speed: str,
+    batch_size: int,
+    future_steps: int = 30,
+    history_steps: int = 10,
+    workers: int,
+    out: Path | None,
+    json_out: bool,
+    progress: bool,
+    extra: dict | None = None,
+) -> None:
+    import json
+
+    from thomas_env.evaluation import evaluate, rich_table
+
+    _err(f"evaluating {len(predictors)} predictor(s) on {len(scenes)} case(s) from {where}")
+    result = evaluate(
+        predictors,
+        scenes,
+        k=k,
+        collision=collision,
+        miss=miss,
+        miss_speed=miss_speed,
+        future_steps=future_steps,
+        history_steps=history_steps,
+        batch_size=batch_size,
+        workers=workers,
+        progress=progress,
+        settings={"data": where, "split": split},
+    )
+    written = result.write(out) if out is not None else {}
+    for kind, p in written.items():
+        _err(f"wrote {kind}: {p}")
+    if json_out:
+        obj = result.to_dict()
+        if out is not None:
+            obj["out"] = str(out)
+        obj.update(extra or {})
+        typer.echo(json.dumps(obj, allow_nan=False))
+        return
+    from rich.console import Console
+
+    console = Console() if sys.stdout.isatty() else Console(width=200)
+    console.print(rich_table(result))
+    for note in (extra or {}).get("skipped", []):
+        _err(f"skipped {note['predictor']}: {note['reason']}")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("evaluate")
+    def evaluate_cmd(
+        predictor: list[str] = typer.Option(
+            ..., "--predictor", "-p", help="Predictor id (repeat for several)."
+        ),
+        data: str | None = typer.Option(None, "--data", help=DATA_HELP),
+        split: str = typer.Option("val", "--split", help="Split sub-folder (train/val/test)."),
+        k: int = typer.Option(6, "--k", help="Modes scored per prediction (K)."),
+        collision: str = typer.Option(
+            "circles", "--collision", help="Collision kernel: circles (INTERPRET) or boxes."
+        ),
+        miss: str = typer.Option("interaction", "--miss", help="Miss test: interaction|radius2."),
+        miss_speed: str = typer.Option(
+            "own", "--miss-speed", help="Speed of the INTERACTION threshold: own|ego."
+        ),
+        future_steps: int = typer.Option(
+            30, "--future-steps", help="Horizon T scored [steps] (30 = 3 s at 10 Hz)."
+        ),
+        history_steps: int = typer.Option(
+            10, "--history-steps", help="History given to predictors [steps]."
+        ),
+        max_cases: int | None = typer.Option(None, "--max-cases", help="Score at most N cases."),
+        batch_size: int = typer.Option(64, "--batch-size", help="Scenes per predict_batch."),
+        workers: int = typer.Option(1, "--workers", help="Worker processes (1: sequential)."),
+        out: Path | None = typer.Option(
+            None, "--out", help="Write results.md/.csv/.json and cases.jsonl here."
+        ),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar."),
+    ) -> None:
+        """Score predictors at the last history step of each case (marginal and joint metrics).
+
+        The table shows distances in metres and rates in percent; --json and the files hold
+        rates as fractions.
+        """
+        scenes, where = load_eval_scenes(data, split, max_cases)
+        _run_and_report(
+            list(predictor), scenes, where=where, split=split, k=k, collision=collision,
+            miss=miss, miss_speed=miss_speed, batch_size=batch_size, future_steps=future_steps,
+            history_steps=history_steps, workers=workers, out=out, json_out=json_out,
+            progress=progress,
+        )
+
+    @app.command("benchmark")
+    def benchmark_cmd(
+        data: str | None = typer.Option(None, "--data", help=DATA_HELP),
+        split: str = typer.Option("val", "--split", help="Split sub-folder (train/val/test)."),
+        k: int = typer.Option(6, "--k", help="Modes scored per prediction (K)."),
+        collision: str = typer.Option(
+            "circles", "--collision", help="Collision kernel: circles (INTERPRET) or boxes."
+        ),
+        max_cases: int | None = typer.Option(None, "--max-cases", help="Score at most N cases."),
+        batch_size: int = typer.Option(64, "--batch-size", help="Scenes per predict_batch."),
+        workers: int = typer.Option(1, "--workers", help="Worker processes (1: sequential)."),
+        out: Path = typer.Option(
+            Path("benchmark-out"), "--out", help="Directory for results.md/.csv/.json, cases."
+        ),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar."),
+    ) -> None:
+        """Run every built-in predictor on the bundled default validation split.
+
+        Built-ins that cannot be loaded here (missing weights or optional dependencies) are
+        skipped with the reason on stderr (and in the JSON's ``skipped`` list).
+        """
+        predictors, skipped = builtin_predictors()
+        if not predictors:
+            reasons = "; ".join(f"{s['predictor']}: {s['reason']}" for s in skipped)
+            raise ConfigError(f"no built-in predictor could be loaded ({reasons})")
+        for s in skipped:
+            _err(f"skipping {s['predictor']}: {s['reason']}")
+        scenes, where = load_eval_scenes(data, split, max_cases)
+        _run_and_report(
+            predictors, scenes, where=where, split=split, k=k, collision=collision,
+            miss="interaction", miss_speed="own", batch_size=batch_size, workers=workers,
+            out=out, json_out=json_out, progress=progress, extra={"skipped": skipped},
+        )
+
+
+def builtin_predictors() -> tuple[list, list[dict]]:
+    """Instances of every :data:`thomas_env.predictor.BUILTINS` id that loads, and the rest.
+
+    Returns:
+        (predictors, skipped) with ``skipped`` entries ``{"predictor": id, "reason": str}``.
+    """
+    from thomas_env.predictor import BUILTINS, make_predictor
+
+    loaded, skipped = [], []
+    for pid in BUILTINS:
+        try:
+            loaded.append(make_predictor(pid))
+        except (ThomasEnvError, ImportError, OSError) as e:
+            skipped.append({"predictor": pid, "reason": f"{type(e).__name__}: {e}"})
+    return loaded, skipped

@@ -1,0 +1,117 @@
+"""Tables in the THOMAS paper's Table 1 layout: rich (terminal), Markdown and CSV.
+
+Columns: predictor | marginal minADE, minFDE, MR | joint minSADE, minSFDE, SMR, SCR, cSMR |
+collision kernel | cases | ms/scene. The rich and Markdown tables print distances in metres
+with two decimals and rates in **percent** with one decimal (as the paper does), and their
+headers say so; the CSV (like the JSON) holds rates as **fractions**, unrounded.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+
+from thomas_env.evaluation.results import JOINT, MARGINAL, RATES, EvaluationResult
+
+_UNIT = {name: ("%" if name in RATES else "m") for name in MARGINAL + JOINT}
+
+
+def _cell(name: str, value: float | None) -> str:
+    if value is None:
+        return "n/a"
+    if name in RATES:
+        return f"{100.0 * value:.1f}"
+    return f"{value:.2f}"
+
+
+def _ms(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3g}"
+
+
+def _caption(result: EvaluationResult) -> str:
+    s = result.settings
+    k = s.get("k", "?")
+    parts = [
+        f"K={k}",
+        f"collision kernel: {result.kernel}",
+        f"miss: {s.get('miss', '?')} (speed: {s.get('miss_speed', '?')})",
+        f"scenes: {s.get('scenes', '?')}",
+    ]
+    if s.get("data"):
+        parts.append(f"data: {s['data']}" + (f" [{s['split']}]" if s.get("split") else ""))
+    return "; ".join(parts)
+
+
+def headers() -> list[str]:
+    """Column headers of the human-facing tables (units in brackets)."""
+    cols = ["predictor"]
+    cols += [f"{n} [{_UNIT[n]}]" for n in MARGINAL]
+    cols += [f"{n} [{_UNIT[n]}]" for n in JOINT]
+    return cols + ["kernel", "cases", "ms/scene"]
+
+
+def table_rows(result: EvaluationResult) -> list[list[str]]:
+    """Formatted rows (strings) of the human-facing tables, one per predictor."""
+    out = []
+    for row in result.rows():
+        cells = [row["predictor"]]
+        cells += [_cell(n, row[n]) for n in MARGINAL + JOINT]
+        cells += [row["kernel"], str(row["cases"]), _ms(row["ms_per_scene"])]
+        out.append(cells)
+    return out
+
+
+def to_markdown(result: EvaluationResult) -> str:
+    """Markdown table: marginal then joint metrics, rates in percent, distances in metres."""
+    head = headers()
+    lines = [
+        "Marginal metrics: " + ", ".join(MARGINAL) + " (best mode per agent). "
+        "Joint metrics: " + ", ".join(JOINT) + " (best mode per scene). "
+        "Rates in %, distances in m.",
+        "",
+        _caption(result) + ".",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
+    for cells in table_rows(result):
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(result: EvaluationResult) -> str:
+    """CSV with one row per predictor; rates as fractions, distances in metres, unrounded."""
+    rows = result.rows()
+    extra = []
+    for row in rows:
+        for key in row:
+            if key not in extra and key != "notes":
+                extra.append(key)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=extra, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in extra})
+    return buf.getvalue()
+
+
+def rich_table(result: EvaluationResult):
+    """A :class:`rich.table.Table` of the result (rates in percent)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(
+        title="Trajectory prediction: marginal and joint metrics",
+        caption=escape(_caption(result)),
+    )
+    t.add_column("predictor", style="bold", no_wrap=True)
+    for n in MARGINAL:
+        t.add_column(escape(f"marginal\n{n} [{_UNIT[n]}]"), justify="right")
+    for n in JOINT:
+        t.add_column(escape(f"joint\n{n} [{_UNIT[n]}]"), justify="right")
+    t.add_column("kernel")
+    t.add_column("cases", justify="right")
+    t.add_column("ms/scene", justify="right")
+    for cells in table_rows(result):
+        t.add_row(*(escape(c) for c in cells))
+    return t
