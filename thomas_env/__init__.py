@@ -70,3 +70,19 @@ def single_agent_env(**cfg):
     from thomas_env.env.wrappers import single_agent_env as _sae
 
     return _sae(**cfg)
+
+
+def _register_gymnasium() -> None:
+    """Register the single-agent env with Gymnasium (lazy string entry point)."""
+    try:
+        import gymnasium
+    except ImportError:  # pragma: no cover - gymnasium is a core dependency
+        return
+    if "thomas_env/SingleAgent-v0" not in gymnasium.registry:
+        gymnasium.register(
+            id="thomas_env/SingleAgent-v0",
+            entry_point="thomas_env.env.wrappers:SingleAgentEnv",
+        )
+
+
+_register_gymnasium()

@@ -1,0 +1,164 @@
+"""Gymnasium single-agent env, fixed-slot parallel env, SuperSuit / SB3 vectorisation, RLlib."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+import thomas_env
+from thomas_env.env.wrappers import SingleAgentEnv, slot_parallel_env
+from thomas_env.testing.synthetic import synthetic_scene
+
+GYM_ID = "thomas_env/SingleAgent-v0"
+
+
+def synthetic(n=3, **kw):
+    kw.setdefault("num_agents", 10)
+    return [synthetic_scene(seed=s, with_pedestrian=True, **kw) for s in range(n)]
+
+
+def bundled_or_skip():
+    from thomas_env.data import load_scenes
+    from thomas_env.errors import DataError
+
+    try:
+        return load_scenes(None, split="val")
+    except DataError as e:
+        pytest.skip(f"bundled default data not available: {e}")
+
+
+@pytest.fixture(params=["synthetic", "bundled"])
+def kind(request):
+    if request.param == "bundled":
+        bundled_or_skip()
+    return request.param
+
+
+def single(kind, **cfg):
+    if kind == "bundled":
+        return thomas_env.single_agent_env(**cfg)
+    return thomas_env.single_agent_env(scenes=synthetic(), **cfg)
+
+
+def register():
+    import gymnasium
+
+    if GYM_ID not in gymnasium.registry:
+        gymnasium.register(id=GYM_ID, entry_point="thomas_env.env.wrappers:SingleAgentEnv")
+
+
+def test_check_env(kind):
+    check_env(single(kind))
+    check_env(single(kind, render_mode="rgb_array"))
+    check_env(single(kind, dynamics={"normalize_actions": True}, background="idm"))
+
+
+def test_gymnasium_make():
+    import gymnasium
+
+    register()
+    env = gymnasium.make(GYM_ID, scenes=synthetic(), render_mode="rgb_array")
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs) and "prediction" in info
+    frame = env.render()
+    assert frame.shape[2] == 3
+    check_env(env.unwrapped)
+
+
+def test_single_agent_follows_the_ego_and_ends_with_it():
+    scenes = synthetic(2)
+    env = thomas_env.single_agent_env(scenes=scenes)
+    obs, info = env.reset(seed=0)
+    assert env.agent == scenes[0].agents.ids[scenes[0].interesting_agent][0]
+    steps, total = 0, 0.0
+    term = trunc = False
+    while not (term or trunc):
+        obs, r, term, trunc, info = env.step(env.expert_action())
+        total += r
+        steps += 1
+        assert env.observation_space.contains(obs)
+        assert info["prediction"] is not None
+    assert trunc and not term and steps == 30 and total > 0  # progress along the route
+    assert "episode_summary" in info
+    from thomas_env.errors import EnvError
+
+    with pytest.raises(EnvError, match="episode is over"):
+        env.step(env.action_space.sample())
+    env.reset()
+    assert env.par_env.scene is scenes[1]
+
+
+def test_single_agent_rejects_controlled_and_names_missing_agent():
+    from thomas_env.errors import ConfigError, EnvError
+
+    with pytest.raises(ConfigError):
+        thomas_env.single_agent_env(scenes=synthetic(1), controlled="all")
+    late = synthetic(1)[0].agents.ids[-1]  # enters after the start
+    env = thomas_env.single_agent_env(scenes=synthetic(1), agent=late)
+    with pytest.raises(EnvError, match="not present"):
+        env.reset(seed=0)
+
+
+def test_slot_env_passes_the_parallel_api_and_keeps_a_fixed_agent_set():
+    parallel_api_test(slot_parallel_env(scenes=synthetic()), num_cycles=200)
+    env = slot_parallel_env(scenes=synthetic(1), num_slots=12)
+    obs, infos = env.reset(seed=0)
+    assert env.agents == env.possible_agents == [f"slot_{i}" for i in range(12)]
+    live = [s for s, a in env.slot_agent.items() if a is not None]
+    assert len(live) == 9  # the late agent is background under controlled="initial"
+    space = env.observation_space("slot_0")
+    assert all(space.contains(o) for o in obs.values())
+    assert not obs["slot_11"].any() and infos["slot_11"]["agent"] is None
+    rng = np.random.default_rng(0)
+    while env.agents:
+        acts = {s: rng.uniform(-1, 1, 2).astype(np.float32) for s in env.agents}
+        acts["slot_0"] = np.array([-10.0, 1.0], np.float32)  # drives off the road
+        obs, rew, term, trunc, infos = env.step(acts)
+        assert set(obs) == set(env.possible_agents)
+        if env.agents:
+            assert not any(term.values()) and not any(trunc.values())
+            assert env.agents == env.possible_agents
+            assert rew["slot_11"] == 0.0 and not obs["slot_11"].any()
+    assert all(trunc.values())
+
+
+def test_supersuit_vectorisation_for_stable_baselines3():
+    ss = pytest.importorskip("supersuit")
+    venv = ss.pettingzoo_env_to_vec_env_v1(slot_parallel_env(scenes=synthetic()))
+    venv = ss.concat_vec_envs_v1(venv, 2, num_cpus=0, base_class="stable_baselines3")
+    obs = venv.reset()
+    assert obs.shape[0] == venv.num_envs and obs.dtype == np.float32
+    dones = 0
+    for _ in range(70):  # past the end of two 30-step episodes
+        acts = np.stack([venv.action_space.sample() for _ in range(venv.num_envs)])
+        obs, rew, done, infos = venv.step(acts)
+        assert np.isfinite(obs).all() and np.isfinite(rew).all()
+        dones += int(done.sum())
+    assert dones >= venv.num_envs
+    venv.close()
+
+
+def test_rllib_parallel_pettingzoo_env():
+    pytest.importorskip("ray", reason="ray[rllib] is not installed (optional extra 'ray')")
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    env = ParallelPettingZooEnv(slot_parallel_env(scenes=synthetic(), flatten=True))
+    obs, infos = env.reset(seed=0)
+    assert set(obs) == set(env.par_env.possible_agents)
+    for _ in range(5):
+        acts = {a: env.action_space[a].sample() if isinstance(env.action_space, dict)
+                else env.par_env.action_space(a).sample() for a in obs}
+        obs, rew, term, trunc, infos = env.step(acts)
+        assert "__all__" in term
+        if term["__all__"] or trunc["__all__"]:
+            break
+
+
+def test_single_agent_env_class_is_gymnasium():
+    import gymnasium
+
+    env = SingleAgentEnv(scenes=synthetic(1))
+    assert isinstance(env, gymnasium.Env)
+    assert env.metadata["render_modes"] == ["rgb_array", "human"]

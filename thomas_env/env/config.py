@@ -1,0 +1,332 @@
+"""Environment configuration: one frozen dataclass per component, every field with its unit.
+
+:class:`EnvConfig` gathers the component configs; :func:`thomas_env.parallel_env` accepts any
+of its fields as keyword arguments (``parallel_env(controlled="ego", background="idm")``) and the
+component configs as objects (``parallel_env(dynamics=DynamicsConfig(model="delta"))``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from thomas_env.errors import ConfigError
+
+DYNAMICS_MODELS = ("bicycle", "delta")
+STEERING_MODES = ("curvature", "angle")
+BACKGROUND_MODES = ("log", "idm")
+SCORING_TARGETS = ("scene", "present")
+
+
+def _choice(name: str, value: object, allowed: tuple) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{name}={value!r}; choose one of {allowed}")
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ConfigError(f"{name} must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Dynamics of the controlled agents (:mod:`thomas_env.env.dynamics`).
+
+    The action of an agent is a (2,) float vector:
+
+    * ``model="bicycle"``: ``[acceleration [m/s^2], curvature [1/m]]`` (``steering="curvature"``)
+      or ``[acceleration [m/s^2], steering angle [rad]]`` (``steering="angle"``, converted with
+      ``curvature = tan(angle) / wheelbase``);
+    * ``model="delta"``: ``[dx, dy]`` [m], the displacement over one step in the agent's heading
+      frame (x forward, y left).
+
+    With ``normalize_actions`` the action space is ``[-1, 1]^2`` and actions are scaled by the
+    bounds below. Actions outside the bounds are clipped to them (as highway-env does).
+
+    Attributes:
+        model: ``"bicycle"`` (kinematic bicycle) or ``"delta"`` (position-delta model).
+        steering: ``"curvature"`` or ``"angle"`` (bicycle only).
+        max_accel: |acceleration| bound [m/s^2].
+        max_curvature: |curvature| bound [1/m] (``steering="curvature"``).
+        max_steering_angle: |steering angle| bound [rad] (``steering="angle"``).
+        wheelbase: wheelbase used to turn a steering angle into a curvature [m].
+        max_delta: |dx| and |dy| bound of the delta model [m per step].
+        min_speed: lowest speed [m/s]; negative values allow reversing (logs contain it).
+        max_speed: highest speed [m/s].
+        hold_distance: displacement per step below which the inverse dynamics keeps the heading
+            (tracker jitter of parked agents would otherwise ask for huge curvatures) [m].
+        normalize_actions: actions in ``[-1, 1]`` scaled to the bounds.
+    """
+
+    model: str = "bicycle"
+    steering: str = "curvature"
+    max_accel: float = 10.0  # [m/s^2]
+    max_curvature: float = 1.0  # [1/m]
+    max_steering_angle: float = 0.6  # [rad]
+    wheelbase: float = 2.8  # [m]
+    max_delta: float = 6.0  # [m per step]
+    min_speed: float = -5.0  # [m/s]
+    max_speed: float = 50.0  # [m/s]
+    hold_distance: float = 0.02  # [m]
+    normalize_actions: bool = False
+
+    def __post_init__(self) -> None:
+        _choice("DynamicsConfig.model", self.model, DYNAMICS_MODELS)
+        _choice("DynamicsConfig.steering", self.steering, STEERING_MODES)
+        for name in ("max_accel", "max_curvature", "max_steering_angle", "wheelbase",
+                     "max_delta", "max_speed"):
+            _positive(f"DynamicsConfig.{name}", getattr(self, name))
+        if self.min_speed > 0:
+            raise ConfigError(f"DynamicsConfig.min_speed must be <= 0, got {self.min_speed}")
+        if self.hold_distance < 0:
+            raise ConfigError("DynamicsConfig.hold_distance must be >= 0")
+
+
+@dataclass(frozen=True)
+class IDMConfig:
+    """Reactive background drivers (:mod:`thomas_env.env.idm`).
+
+    The defaults are highway-env's ``IDMVehicle`` constants (checked against the installed
+    highway-env by the tests; :meth:`from_highway_env` reads them at run time). highway-env
+    measures the jam distance ``DISTANCE_WANTED = 5 + LENGTH`` between centres of two 5 m
+    vehicles; here the gap is measured the same way (centre to centre along the path), with
+    ``jam_gap`` the bumper-to-bumper part, so ``d0 = jam_gap + (l_i + l_j) / 2``.
+
+    Attributes:
+        acc_max: |acceleration| clip [m/s^2] (``ACC_MAX``).
+        comfort_acc_max: desired maximum acceleration ``a`` [m/s^2] (``COMFORT_ACC_MAX``).
+        comfort_acc_min: desired maximum deceleration ``-b`` [m/s^2] (``COMFORT_ACC_MIN``).
+        jam_gap: bumper-to-bumper jam distance [m] (``DISTANCE_WANTED - LENGTH``).
+        time_wanted: desired time gap [s] (``TIME_WANTED``).
+        delta: velocity exponent (``DELTA``).
+        lookahead: how far ahead along the logged path a leader is searched [m].
+        path_step: spacing of the probe points along the path ahead [m].
+        lateral_margin: extra half-width of the corridor in which an agent is "ahead" [m].
+        min_desired_speed: floor of the desired speed (highway-env's ``not_zero``) [m/s].
+        delta_range: if set, each agent draws its own ``delta`` uniformly from this range at
+            reset, from the env's seeded generator (highway-env's ``randomize_behavior`` uses
+            ``DELTA_RANGE = (3.5, 4.5)``); None keeps ``delta`` for everyone.
+    """
+
+    acc_max: float = 6.0  # [m/s^2]
+    comfort_acc_max: float = 3.0  # [m/s^2]
+    comfort_acc_min: float = -5.0  # [m/s^2]
+    jam_gap: float = 5.0  # [m]
+    time_wanted: float = 1.5  # [s]
+    delta: float = 4.0  # []
+    lookahead: float = 60.0  # [m]
+    path_step: float = 2.0  # [m]
+    lateral_margin: float = 0.3  # [m]
+    min_desired_speed: float = 1e-2  # [m/s]
+    delta_range: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.delta_range is not None:
+            lo, hi = (float(v) for v in self.delta_range)
+            if not 0 < lo <= hi:
+                raise ConfigError("IDMConfig.delta_range must be (low, high) with 0 < low <= high")
+            object.__setattr__(self, "delta_range", (lo, hi))
+        for name in ("acc_max", "comfort_acc_max", "time_wanted", "delta", "lookahead",
+                     "path_step", "min_desired_speed"):
+            _positive(f"IDMConfig.{name}", getattr(self, name))
+        if self.comfort_acc_min >= 0:
+            raise ConfigError("IDMConfig.comfort_acc_min must be < 0 [m/s^2]")
+
+    @classmethod
+    def from_highway_env(cls, **overrides) -> IDMConfig:
+        """The constants of the installed ``highway_env.vehicle.behavior.IDMVehicle``."""
+        from highway_env.vehicle.behavior import IDMVehicle
+        from highway_env.vehicle.kinematics import Vehicle
+
+        base = cls(
+            acc_max=float(IDMVehicle.ACC_MAX),
+            comfort_acc_max=float(IDMVehicle.COMFORT_ACC_MAX),
+            comfort_acc_min=float(IDMVehicle.COMFORT_ACC_MIN),
+            jam_gap=float(IDMVehicle.DISTANCE_WANTED - Vehicle.LENGTH),
+            time_wanted=float(IDMVehicle.TIME_WANTED),
+            delta=float(IDMVehicle.DELTA),
+        )
+        return dataclasses.replace(base, **overrides)
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Per-agent, ego-centred observation (:mod:`thomas_env.env.observations`).
+
+    Attributes:
+        history_steps: steps of history of the agent and its neighbours (incl. the current).
+        num_neighbours: nearest agents kept N.
+        neighbour_radius: agents farther than this are not neighbours [m].
+        num_lanes: nearest lanelets kept M.
+        lane_points: points per lanelet centerline P (resampled by arc length).
+        lane_radius: lanelets farther than this are left out [m].
+        num_modes: top scene modes L of the prediction kept, by probability.
+        prediction_steps: predicted future steps kept (<= the predictor's horizon).
+        route_points: points of the agent's logged route ahead R.
+        route_spacing: spacing of the route points [m].
+    """
+
+    history_steps: int = 10
+    num_neighbours: int = 8
+    neighbour_radius: float = 60.0  # [m]
+    num_lanes: int = 16
+    lane_points: int = 10
+    lane_radius: float = 60.0  # [m]
+    num_modes: int = 3
+    prediction_steps: int = 30
+    route_points: int = 10
+    route_spacing: float = 2.0  # [m]
+
+    def __post_init__(self) -> None:
+        for name in ("history_steps", "num_neighbours", "num_lanes", "lane_points",
+                     "num_modes", "prediction_steps", "route_points"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"ObservationConfig.{name} must be >= 1")
+        for name in ("neighbour_radius", "lane_radius", "route_spacing"):
+            _positive(f"ObservationConfig.{name}", getattr(self, name))
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward of a controlled agent for one step (:mod:`thomas_env.env.rewards`).
+
+    ``reward = w_progress * progress + w_collision * collided + w_offroad * offroad
+    - w_comfort * (a_lon^2 + a_lat^2) / comfort_scale^2 - w_jerk * (jerk / jerk_scale)^2``
+
+    Attributes:
+        w_progress: per metre of progress along the agent's logged route [1/m].
+        w_collision: once per step in which the agent's box overlaps another agent's [].
+        w_offroad: once per step in which the agent's centre is outside the drivable area [].
+        w_comfort: weight of the squared longitudinal + lateral acceleration [].
+        comfort_scale: acceleration that costs ``w_comfort`` per step [m/s^2].
+        w_jerk: weight of the squared longitudinal jerk [].
+        jerk_scale: jerk that costs ``w_jerk`` per step [m/s^3].
+        terminate_on_collision: end the agent's episode when it collides.
+        terminate_on_offroad: end the agent's episode when it leaves the drivable area.
+        ignore_logged_events: a pair of agents whose logged boxes overlap at the same step is
+            not a collision (tracker boxes of parked cars often touch), and an agent whose
+            logged position at that step is off-road is not off-road (parked cars, driveways).
+        offroad_types: agent types checked for off-road (vulnerable road users walk off the
+            lanelets).
+        unsized_length, unsized_width: footprint given to agents without a size [m] (as the
+            metrics' nominal footprint).
+        route_window: the projection onto the route searches this far behind/ahead of the last
+            projection (keeps loops and roundabouts from jumping) [m].
+    """
+
+    w_progress: float = 0.1  # [1/m]
+    w_collision: float = -10.0
+    w_offroad: float = -2.0
+    w_comfort: float = 0.01
+    comfort_scale: float = 3.0  # [m/s^2]
+    w_jerk: float = 0.0
+    jerk_scale: float = 10.0  # [m/s^3]
+    terminate_on_collision: bool = True
+    terminate_on_offroad: bool = True
+    ignore_logged_events: bool = True
+    offroad_types: tuple[str, ...] = ("car", "truck", "bus", "motorcycle", "unknown")
+    unsized_length: float = 0.5  # [m]
+    unsized_width: float = 0.5  # [m]
+    route_window: float = 30.0  # [m]
+
+    def __post_init__(self) -> None:
+        for name in ("comfort_scale", "jerk_scale", "unsized_length", "unsized_width",
+                     "route_window"):
+            _positive(f"RewardConfig.{name}", getattr(self, name))
+
+
+@dataclass(frozen=True)
+class ScoringConfig:
+    """Online scoring of the step's prediction against the log (:mod:`thomas_env.metrics`).
+
+    A step is scored whenever the log holds the next ``future_steps`` steps.
+
+    Attributes:
+        enabled: score at all.
+        future_steps: prediction horizon asked of the predictor and scored [steps].
+        k: modes scored (the ``k`` most likely).
+        collision: collision kernel of SCR / cSMR / EgoCollisionRate: ``"circles"`` or
+            ``"boxes"``.
+        miss: miss rule (``"interaction"`` or ``"radius2"``), see
+            :class:`thomas_env.metrics.MetricConfig`.
+        targets: scored agents: ``"scene"`` (the scene's ``tracks_to_predict``, as the
+            evaluation runner) or ``"present"`` (every agent present at the step).
+        history_steps: history given to the predictor [steps].
+    """
+
+    enabled: bool = True
+    future_steps: int = 30
+    k: int = 6
+    collision: str = "circles"
+    miss: str = "interaction"
+    targets: str = "scene"
+    history_steps: int = 10
+
+    def __post_init__(self) -> None:
+        _choice("ScoringConfig.targets", self.targets, SCORING_TARGETS)
+        _choice("ScoringConfig.collision", self.collision, ("circles", "boxes"))
+        if self.future_steps < 1 or self.k < 1 or self.history_steps < 1:
+            raise ConfigError("ScoringConfig.future_steps, k and history_steps must be >= 1")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything an environment needs besides its scenes and predictor.
+
+    Attributes:
+        controlled: which agents take actions from the caller: ``"all"``, ``"none"``,
+            ``"ego"`` (the case's ``interesting_agent``; in a scene without one, the first
+            agent present at the start step), ``"initial"`` (the agents present at the start
+            step) or a tuple of track ids. Every other agent is background.
+        background: ``"log"`` (replay the log) or ``"idm"`` (reactive IDM drivers following
+            their logged path).
+        start_step: first step of an episode (index into the log); None = the scene's current
+            step (the last history step), so the first observation has a full history.
+        max_steps: cap on the number of env steps of an episode (None: until the log ends).
+        shuffle: order the scenes by a seeded permutation (drawn at ``reset(seed=...)``)
+            instead of the given order.
+        dynamics, idm, observation, reward, scoring: component configs.
+    """
+
+    controlled: str | tuple[str, ...] = "all"
+    background: str = "log"
+    start_step: int | None = None
+    max_steps: int | None = None
+    shuffle: bool = False
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    idm: IDMConfig = field(default_factory=IDMConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+
+    def __post_init__(self) -> None:
+        c = self.controlled
+        if isinstance(c, str):
+            _choice("EnvConfig.controlled", c, ("all", "none", "ego", "initial"))
+        else:
+            try:
+                ids = tuple(str(i) for i in c)
+            except TypeError:
+                raise ConfigError(
+                    f"EnvConfig.controlled must be 'all', 'none', 'ego', 'initial' or a list of "
+                    f"track ids, got {c!r}"
+                ) from None
+            object.__setattr__(self, "controlled", ids)
+        _choice("EnvConfig.background", self.background, BACKGROUND_MODES)
+        if self.start_step is not None and self.start_step < 0:
+            raise ConfigError("EnvConfig.start_step must be >= 0")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError("EnvConfig.max_steps must be >= 1")
+        if self.observation.prediction_steps > self.scoring.future_steps:
+            raise ConfigError(
+                "ObservationConfig.prediction_steps exceeds the predictor horizon "
+                "ScoringConfig.future_steps"
+            )
+
+    def replace(self, **changes) -> EnvConfig:
+        """A copy with ``changes``; unknown names raise :class:`ConfigError`."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ConfigError(f"unknown env option(s) {unknown}; known: {sorted(names)}")
+        return dataclasses.replace(self, **changes)

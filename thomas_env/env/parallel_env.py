@@ -1,0 +1,493 @@
+"""PettingZoo shell around the pure core: :class:`ThomasParallelEnv`, :func:`parallel_env`, AEC
+:func:`env`.
+
+::
+
+    import thomas_env
+    env = thomas_env.parallel_env()              # bundled validation scenes, constant velocity
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        obs, rewards, terms, truncs, infos = env.step(actions)
+
+Agents. ``possible_agents`` are the track ids (strings) of every controlled agent that appears
+during an episode of any of the env's scenes (with ``controlled="all"``: every track), fixed
+when the env is built; ``agents`` are the controlled agents present now. Agents enter and leave
+as the log says: an agent that the log shows for the first time appears in the step's dicts and
+in ``agents``; one the log drops is truncated, with an all-zero observation (every mask 0) on
+that last step, and never comes back. Background agents (``controlled``'s complement) are not
+PettingZoo agents: they replay the log or drive by IDM. For a fixed set of agents present at
+every step (SuperSuit, SB3) use :func:`thomas_env.env.wrappers.slot_parallel_env`.
+
+Predictions. Every step (and at reset) the predictor is called once for the whole scene on a
+:class:`~thomas_env.datatypes.Snapshot` of the *simulated* last 10 steps; the validated
+:class:`~thomas_env.datatypes.JointPrediction` (a value-comparable subclass, so seeded runs
+compare equal) is ``infos[agent]["prediction"]`` for every agent in the step's dicts and its
+top modes are in the controlled agents' observations. ``predictor=None`` disables it
+(``infos[agent]["prediction"]`` is then None).
+
+Online scoring. Whenever the log holds the next ``ScoringConfig.future_steps`` steps, the
+step's prediction is scored with :func:`thomas_env.metrics.build_inputs` and
+:func:`~thomas_env.metrics.compute_metrics` (marginal and joint metrics, the configured collision
+kernel); ``infos[agent]["metrics"]`` holds the step's values (``{}`` when not scored, None for a
+metric that does not apply). When the episode ends (the log's end, or no controlled agent left
+to act or to enter), ``infos[agent]["episode_summary"]`` holds the averages over the scored steps; the
+same summary is :attr:`ThomasParallelEnv.episode_summary`.
+
+Bad input raises :class:`~thomas_env.errors.EnvError` naming the agent, step and scene (wrong
+shape or dtype, NaN, actions for agents not live, missing actions) or
+:class:`~thomas_env.errors.PredictorError` (a predictor that raises or returns a malformed
+prediction, naming predictor, scene and step).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from thomas_env.datatypes import JointPrediction, Scene
+from thomas_env.env import core
+from thomas_env.env import dynamics as dyn
+from thomas_env.env import observations as obsmod
+from thomas_env.env import rewards as rew
+from thomas_env.env.config import (
+    DynamicsConfig,
+    EnvConfig,
+    IDMConfig,
+    ObservationConfig,
+    RewardConfig,
+    ScoringConfig,
+)
+from thomas_env.errors import ConfigError, EnvError, PredictorError
+from thomas_env.predictor import Predictor, make_predictor, predictor_from_function
+
+DEFAULT_PREDICTOR = "constant-velocity-v0"
+_COMPONENTS = {
+    "dynamics": DynamicsConfig,
+    "idm": IDMConfig,
+    "observation": ObservationConfig,
+    "reward": RewardConfig,
+    "scoring": ScoringConfig,
+}
+
+
+class InfoPrediction(JointPrediction):
+    """A :class:`JointPrediction` that compares by value (arrays equal), so the infos of two
+    seeded runs compare equal (Gymnasium's and PettingZoo's determinism checks)."""
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, JointPrediction):
+            return NotImplemented
+        for f in dataclasses.fields(JointPrediction):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if a is None or b is None:
+                if a is not b:
+                    return False
+            elif not np.array_equal(a, b):
+                return False
+        return True
+
+    @classmethod
+    def of(cls, p: JointPrediction) -> InfoPrediction:
+        return cls(**{f.name: getattr(p, f.name) for f in dataclasses.fields(JointPrediction)})
+
+
+_DEFAULT_SCENES: dict[tuple[str, str], list[Scene]] = {}
+
+
+def resolve_scenes(scenes, split: str = "val") -> list[Scene]:
+    """``None`` (bundled default data, ``split``), a path, a Scene or a sequence of Scenes.
+
+    The bundled scenes are read once per process and split (scenes are immutable).
+    """
+    if scenes is None:
+        from thomas_env.data import default_data_dir, load_scenes
+
+        key = (str(default_data_dir()), split)
+        if key not in _DEFAULT_SCENES:
+            _DEFAULT_SCENES[key] = load_scenes(None, split=split)
+        out = list(_DEFAULT_SCENES[key])
+    elif isinstance(scenes, (str, Path)):
+        from thomas_env.data import load_scenes
+
+        out = load_scenes(scenes, split=split)
+    elif isinstance(scenes, Scene):
+        out = [scenes]
+    elif isinstance(scenes, Sequence):
+        out = list(scenes)
+        bad = [i for i, s in enumerate(out) if not isinstance(s, Scene)]
+        if bad:
+            raise ConfigError(f"scenes[{bad[0]}] is a {type(out[bad[0]]).__name__}, not a Scene")
+    else:
+        raise ConfigError(f"scenes must be None, a path, a Scene or a list of Scenes, "
+                          f"got {type(scenes).__name__}")
+    if not out:
+        raise ConfigError(f"no scenes to run (from {scenes!r})")
+    return out
+
+
+def resolve_predictor(predictor) -> Predictor | None:
+    """An id (``"constant-velocity-v0"``), a :class:`Predictor`, a function or None."""
+    if predictor is None:
+        return None
+    if isinstance(predictor, str):
+        return make_predictor(predictor)
+    if isinstance(predictor, Predictor) or hasattr(predictor, "predict"):
+        return predictor
+    if callable(predictor):
+        return predictor_from_function(predictor)
+    raise ConfigError(f"predictor must be an id, a Predictor, a function or None, "
+                      f"got {type(predictor).__name__}")
+
+
+def build_config(config: EnvConfig | None = None, **options) -> EnvConfig:
+    """``config`` (default :class:`EnvConfig` ()) with ``options`` applied.
+
+    Options are :class:`EnvConfig` fields; a component may be given as its config object or as
+    a dict of its fields (``dynamics={"model": "delta"}``).
+    """
+    cfg = EnvConfig() if config is None else config
+    if not isinstance(cfg, EnvConfig):
+        raise ConfigError(f"config must be an EnvConfig, got {type(cfg).__name__}")
+    changes = {}
+    for k, v in options.items():
+        if k in _COMPONENTS and isinstance(v, Mapping):
+            try:
+                v = dataclasses.replace(getattr(cfg, k), **v)
+            except TypeError as e:
+                raise ConfigError(f"bad {k} option: {e}") from None
+        elif k in _COMPONENTS and not isinstance(v, _COMPONENTS[k]):
+            raise ConfigError(f"{k} must be a {_COMPONENTS[k].__name__} or a dict")
+        changes[k] = v
+    return cfg.replace(**changes) if changes else cfg
+
+
+class ThomasParallelEnv(ParallelEnv):
+    """Multi-agent driving env over logged scenes, with a predictor scored online.
+
+    Args:
+        scenes: None (bundled default scenes of ``split``), a path for
+            :func:`thomas_env.load_scenes`, a :class:`Scene` or a list of them. Resets cycle
+            through them (in order, or a seeded permutation with ``shuffle=True``);
+            ``reset(options={"scene": i})`` picks one.
+        predictor: predictor id, :class:`Predictor`, function ``snapshot -> JointPrediction``
+            or None (no predictions; fastest).
+        config: :class:`EnvConfig`; ``**options`` override its fields.
+        render_mode: None, ``"rgb_array"`` or ``"human"``.
+        split: split of the bundled data when ``scenes`` is None or a path.
+    """
+
+    metadata = {
+        "name": "thomas_env_v0",
+        "render_modes": ["rgb_array", "human"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(self, scenes=None, predictor=DEFAULT_PREDICTOR, *, config: EnvConfig | None = None,
+                 render_mode: str | None = None, split: str = "val", **options) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(f"render_mode={render_mode!r}; choose one of "
+                              f"{self.metadata['render_modes']} or None")
+        self.config = build_config(config, **options)
+        self.scenes = resolve_scenes(scenes, split)
+        self.predictor = resolve_predictor(predictor)
+        self.render_mode = render_mode
+        self._obs_space = obsmod.observation_space(self.config.observation)
+        low, high = dyn.action_bounds(self.config.dynamics)
+        self._act_space = spaces.Box(low, high, shape=(2,), dtype=np.float32)
+        self._rng = np.random.default_rng()
+        self._order = np.arange(len(self.scenes))
+        self._cursor = 0
+        self._state: core.State | None = None
+        self._prediction: JointPrediction | None = None
+        self._metrics: dict = {}
+        self._scored: list[dict] = []
+        self.episode_summary: dict | None = None
+        self._viewer = None
+        self.agents: list[str] = []
+        seen: dict[str, None] = {}
+        for sc in self.scenes:
+            seen.update(dict.fromkeys(self._episode_agents_of(sc)))
+        self.possible_agents = list(seen)
+
+    # ------------------------------------------------------------------ spaces
+
+    def observation_space(self, agent: str) -> spaces.Dict:
+        """The (shared, cached) Dict observation space; the same object for every agent."""
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The (shared, cached) (2,) Box action space (see :class:`DynamicsConfig`)."""
+        return self._act_space
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def sim_state(self) -> core.State:
+        """The core :class:`~thomas_env.env.core.State` (after :meth:`reset`)."""
+        if self._state is None:
+            raise EnvError("call reset() first")
+        return self._state
+
+    @property
+    def scene(self) -> Scene:
+        """The current episode's logged scene."""
+        return self.sim_state.scene
+
+    @property
+    def last_prediction(self) -> JointPrediction | None:
+        """The joint prediction of the current step."""
+        return self._prediction
+
+    @property
+    def last_metrics(self) -> dict:
+        """The current step's online scores (``{}`` when the step is not scored)."""
+        return self._metrics
+
+    @property
+    def episode_over(self) -> bool:
+        """True once the log's end (or ``max_steps``) is reached."""
+        return self._state is None or self._state.done
+
+    def state(self) -> Scene:
+        """The global scene as simulated so far (steps after the current one invalid)."""
+        return self.sim_state.to_scene()
+
+    def expert_actions(self) -> dict[str, np.ndarray]:
+        """Actions (float32, the action space's units) that bring every live agent to its
+        logged position at the next step (inverse dynamics)."""
+        st = self.sim_state
+        act = core.expert_actions(st).astype(np.float32)
+        return {a: act[self._index[a]] for a in self.agents}
+
+    # ------------------------------------------------------------------ episode
+
+    def _episode_agents_of(self, scene: Scene) -> list[str]:
+        cfg = self.config
+        start = scene.current_step if cfg.start_step is None else cfg.start_step
+        start = min(max(start, 0), scene.num_steps - 1)
+        end = scene.num_steps - 1 if cfg.max_steps is None else min(
+            scene.num_steps - 1, start + cfg.max_steps)
+        appear = scene.trajectory.valid[:, start: end + 1].any(1)
+        try:
+            ctrl = core._controlled_mask(scene, cfg, scene.trajectory.valid[:, start])
+        except EnvError:
+            return []
+        return [str(i) for i in scene.agents.ids[appear & ctrl]]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode on the next scene; returns ``(observations, infos)``.
+
+        Args:
+            seed: re-seeds the env's generator and restarts the scene cycle.
+            options: ``{"scene": i}`` picks scene ``i`` of :attr:`scenes`.
+        """
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            n = len(self.scenes)
+            self._order = self._rng.permutation(n) if self.config.shuffle else np.arange(n)
+            self._cursor = 0
+        idx = None
+        if options and "scene" in options:
+            idx = int(options["scene"])
+            if not 0 <= idx < len(self.scenes):
+                raise EnvError(f"options['scene']={idx} is outside 0..{len(self.scenes) - 1}")
+        if idx is None:
+            idx = int(self._order[self._cursor % len(self._order)])
+            self._cursor += 1
+        scene = self.scenes[idx]
+        self.scene_index = idx
+        self._state = st = core.reset(scene, self._rng, self.config)
+        self._ids = [str(i) for i in scene.agents.ids]
+        self._index = {a: i for i, a in enumerate(self._ids)}
+        self._scored = []
+        self.episode_summary = None
+        self._predict_and_score()
+        live = np.flatnonzero(st.acting)
+        self.agents = [self._ids[i] for i in live]
+        obs = self._observe(live)
+        infos = {a: self._info(self._index[a]) for a in self.agents}
+        return obs, infos
+
+    def step(self, actions: Mapping[str, np.ndarray]):
+        """One 0.1 s step for every agent; returns ``(obs, rewards, terminations,
+        truncations, infos)`` keyed by the agents that acted and the ones that entered."""
+        st = self.sim_state
+        dense = self._check_actions(actions, st)
+        prev = list(self.agents)
+        self._state = new = core.step(st, dense)
+        self._predict_and_score()
+        ids = self._ids
+        entered = np.flatnonzero(new.seen & ~st.seen & new.controlled)
+        keys_idx = np.asarray([self._index[a] for a in prev] + entered.tolist(), dtype=np.int64)
+        keys = [ids[i] for i in keys_idx]
+        present = new.valid[keys_idx, new.t] if keys_idx.size else np.zeros(0, bool)
+        obs = self._observe(keys_idx[present])
+        if not present.all():
+            for i in keys_idx[~present]:
+                obs[ids[i]] = obsmod.empty_observation(self._obs_space)
+        acted = np.zeros(new.num_agents, bool)
+        acted[[self._index[a] for a in prev]] = True
+        r = rew.reward(new.progress, new.collided, new.offroad, new.accel, new.lat_accel,
+                       new.jerk, self.config.reward)
+        rewards = {ids[i]: (float(r[i]) if acted[i] else 0.0) for i in keys_idx}
+        terms = {ids[i]: bool(new.terminated[i]) for i in keys_idx}
+        truncs = {ids[i]: bool(new.truncated[i]) for i in keys_idx}
+        self.agents = [a for a in keys if not (terms[a] or truncs[a])]
+        infos = {ids[i]: self._info(int(i)) for i in keys_idx}
+        if self.episode_summary is None and self._ended(new):
+            self.episode_summary = self._summary()
+            for a in keys:
+                infos[a]["episode_summary"] = self.episode_summary
+        return obs, rewards, terms, truncs, infos
+
+    def _ended(self, st: core.State) -> bool:
+        if st.done:
+            return True
+        if self.agents or self.config.controlled == "none":
+            return False
+        future = st.scene.trajectory.valid[:, st.t + 1: st.end + 1].any(1)
+        return not (st.controlled & ~st.seen & future).any()
+
+    def _check_actions(self, actions, st: core.State) -> np.ndarray:
+        scene_id = st.scene.scene_id
+        if not isinstance(actions, Mapping):
+            raise EnvError(f"actions must be a dict agent -> action, got {type(actions).__name__}",
+                           step=st.t, scene=scene_id)
+        live = set(self.agents)
+        for k in actions:
+            if k not in live:
+                why = "is not an agent of this scene" if k not in self._index else "is not live"
+                raise EnvError(f"action for agent {k!r}, which {why}", agent=str(k), step=st.t,
+                               scene=scene_id)
+        dense = np.zeros((st.num_agents, 2), np.float64)
+        for a in self.agents:
+            if a not in actions:
+                raise EnvError("no action for a live agent", agent=a, step=st.t, scene=scene_id)
+            v = actions[a]
+            arr = np.asarray(v)
+            if arr.dtype.kind not in "fiu":
+                raise EnvError(f"action dtype {arr.dtype} is not a real number type",
+                               agent=a, step=st.t, scene=scene_id)
+            if arr.shape != (2,):
+                raise EnvError(f"action shape {arr.shape}, expected (2,)", agent=a, step=st.t,
+                               scene=scene_id)
+            if not np.isfinite(arr).all():
+                raise EnvError(f"action {arr.tolist()} is not finite", agent=a, step=st.t,
+                               scene=scene_id)
+            dense[self._index[a]] = arr
+        return dense
+
+    # ------------------------------------------------------------------ predictions
+
+    def _predict_and_score(self) -> None:
+        st = self._state
+        self._metrics = {}
+        if self.predictor is None:
+            self._prediction = None
+            return
+        name = getattr(self.predictor, "name", type(self.predictor).__name__)
+        snap = core.snapshot(st)
+        try:
+            pred = self.predictor.predict(snap)
+        except PredictorError:
+            raise
+        except Exception as e:
+            raise PredictorError(f"predictor raised {type(e).__name__}: {e}", predictor=name,
+                                 case=st.scene.scene_id, step=st.t) from e
+        if not isinstance(pred, JointPrediction):
+            raise PredictorError(f"predict() returned {type(pred).__name__}, not a "
+                                 "JointPrediction", predictor=name, case=st.scene.scene_id,
+                                 step=st.t)
+        pred.validate(st.num_agents, st.config.scoring.future_steps, predictor=name,
+                      case=st.scene.scene_id, step=st.t)
+        self._prediction = InfoPrediction.of(pred)
+        if core.scorable(st):
+            self._metrics = core.score_prediction(st, self._prediction)
+            self._scored.append(self._metrics)
+
+    def _summary(self) -> dict:
+        names: list[str] = []
+        for m in self._scored:
+            names.extend(k for k in m if k not in names)
+        means = {}
+        for n in names:
+            vals = [m[n] for m in self._scored if m.get(n) is not None]
+            means[n] = float(np.mean(vals)) if vals else None
+        st = self._state
+        return {"metrics": means, "steps_scored": len(self._scored),
+                "steps": st.episode_steps, "scene": st.scene.scene_id}
+
+    # ------------------------------------------------------------------ obs / infos
+
+    def _observe(self, rows: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.size == 0:
+            return {}
+        batch = obsmod.build_observations(self._state, rows, self._prediction,
+                                          self.config.observation)
+        ids = self._ids
+        return {ids[r]: {k: v[j] for k, v in batch.items()} for j, r in enumerate(rows)}
+
+    def _info(self, i: int) -> dict:
+        st = self._state
+        return {
+            "prediction": self._prediction,
+            "agent_index": i,
+            "metrics": self._metrics,
+            "step": st.t,
+            "scene": st.scene.scene_id,
+            "collided": bool(st.collided[i]),
+            "offroad": bool(st.offroad[i]),
+        }
+
+    # ------------------------------------------------------------------ rendering
+
+    def render(self):
+        """``"rgb_array"``: an (H, W, 3) uint8 frame; ``"human"``: draws in a window, None."""
+        if self.render_mode is None:
+            import warnings
+
+            warnings.warn("render() called without a render_mode; pass render_mode= to the env",
+                          stacklevel=2)
+            return None
+        from thomas_env.viz import render_frame, show_frame
+
+        st = self.sim_state
+        frame = render_frame(st.to_scene(), st.t, prediction=self._prediction,
+                             controlled=st.controlled,
+                             num_modes=self.config.observation.num_modes,
+                             history_steps=self.config.observation.history_steps,
+                             title=f"{st.scene.scene_id}  t={st.t}")
+        if self.render_mode == "rgb_array":
+            return frame
+        self._viewer = show_frame(frame, self._viewer)
+        return None
+
+    def close(self) -> None:
+        """Close the human-mode window, if any."""
+        if self._viewer is not None:
+            from thomas_env.viz import close_viewer
+
+            close_viewer(self._viewer)
+            self._viewer = None
+
+
+def parallel_env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg) -> ThomasParallelEnv:
+    """The PettingZoo ParallelEnv; see :class:`ThomasParallelEnv` for the arguments."""
+    return ThomasParallelEnv(scenes, predictor, **cfg)
+
+
+def env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg):
+    """The PettingZoo AEC env (:func:`pettingzoo.utils.conversions.parallel_to_aec` of
+    :func:`parallel_env`)."""
+    return parallel_to_aec(parallel_env(scenes, predictor, **cfg))

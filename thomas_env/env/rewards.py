@@ -1,0 +1,117 @@
+"""Rewards of controlled agents, with documented, configurable weights.
+
+For a controlled agent that acted during the step (``RewardConfig`` holds the weights)::
+
+    r = w_progress * progress                        # [m] advance along its logged path
+      + w_collision * collided                       # its box overlaps another agent's
+      + w_offroad * offroad                          # its centre left the drivable area
+      - w_comfort * (a_lon^2 + a_lat^2) / comfort_scale^2
+      - w_jerk * (jerk / jerk_scale)^2
+
+* **progress**: the change of the arc-length projection of the agent's position onto its own
+  logged path (:func:`thomas_env.env.paths.project`, searched within ``route_window`` of the
+  previous projection), so driving the logged route at the logged speed earns
+  ``w_progress`` per metre the log covers; past the logged end the path is extended straight.
+* **collided**: oriented-box overlap (separating axes,
+  :func:`thomas_env.geometry.collision.boxes_overlap`; touching is not a collision) with any
+  other agent present at the new step. Agents without a size get the nominal
+  ``unsized_length x unsized_width`` footprint. With ``ignore_logged_events`` a pair whose
+  logged boxes also overlap at that step does not count (tracker boxes of parked cars touch).
+* **offroad**: the agent's centre is outside ``scene.lanes.drivable_area`` (union of lanelet
+  polygons, shapely, prepared once per scene). Only ``offroad_types`` are checked; a scene
+  without lanelets has no off-road; with ``ignore_logged_events`` an agent whose logged
+  position at that step is off-road too (parked cars) does not count.
+* **comfort**: longitudinal acceleration and lateral acceleration ``v * yaw_rate`` of the
+  step; jerk is the change of the longitudinal acceleration over the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from thomas_env.env.config import RewardConfig
+from thomas_env.geometry.collision import boxes_overlap
+
+
+def collisions(
+    rows: np.ndarray,
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    valid: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    *,
+    log_xy: np.ndarray | None = None,
+    log_yaw: np.ndarray | None = None,
+    log_valid: np.ndarray | None = None,
+) -> np.ndarray:
+    """Whether each agent of ``rows`` overlaps any other present agent.
+
+    Args:
+        rows: (C,) agent indices to check.
+        xy: (A, 2) positions [m]; yaw: (A,) headings [rad]; valid: (A,) presence.
+        length, width: (A,) footprints [m].
+        log_xy, log_yaw, log_valid: the log at the same step; pairs overlapping there too are
+            not collisions (None: no such exemption).
+
+    Returns:
+        (C,) bool.
+    """
+    rows = np.asarray(rows)
+    if rows.size == 0:
+        return np.zeros(0, bool)
+    hit = _pairs(rows, xy, yaw, length, width) & valid[None, :]
+    hit[np.arange(rows.size), rows] = False
+    if log_xy is not None and hit.any():
+        both = log_valid[rows][:, None] & log_valid[None, :]
+        hit &= ~(_pairs(rows, log_xy, log_yaw, length, width) & both)
+    return hit.any(1)
+
+
+def _pairs(rows, xy, yaw, length, width) -> np.ndarray:
+    """(C, A) box overlap of agents ``rows`` against every agent."""
+    return boxes_overlap(
+        xy[rows][:, None, :], yaw[rows][:, None], length[rows][:, None], width[rows][:, None],
+        xy[None, :, :], yaw[None, :], length[None, :], width[None, :],
+    )
+
+
+def offroad(drivable, xy: np.ndarray) -> np.ndarray:
+    """(N,) bool, points ``xy`` (N, 2) [m] outside the (prepared) drivable area."""
+    if drivable is None or len(xy) == 0:
+        return np.zeros(len(xy), bool)
+    import shapely
+
+    return ~shapely.contains_xy(drivable, xy[:, 0], xy[:, 1])
+
+
+def reward(
+    progress: np.ndarray,
+    collided: np.ndarray,
+    offroad_: np.ndarray,
+    accel: np.ndarray,
+    lat_accel: np.ndarray,
+    jerk: np.ndarray,
+    config: RewardConfig,
+) -> np.ndarray:
+    """(N,) step rewards from the step's per-agent quantities (see the module docstring)."""
+    comfort = (accel ** 2 + lat_accel ** 2) / config.comfort_scale ** 2
+    return (
+        config.w_progress * progress
+        + config.w_collision * collided.astype(np.float64)
+        + config.w_offroad * offroad_.astype(np.float64)
+        - config.w_comfort * comfort
+        - config.w_jerk * (jerk / config.jerk_scale) ** 2
+    )
+
+
+def reward_terms(progress, collided, offroad_, accel, lat_accel, jerk,
+                 config: RewardConfig) -> dict[str, np.ndarray]:
+    """The weighted terms of :func:`reward` separately (for infos and tests)."""
+    return {
+        "progress": config.w_progress * progress,
+        "collision": config.w_collision * collided.astype(np.float64),
+        "offroad": config.w_offroad * offroad_.astype(np.float64),
+        "comfort": -config.w_comfort * (accel ** 2 + lat_accel ** 2) / config.comfort_scale ** 2,
+        "jerk": -config.w_jerk * (jerk / config.jerk_scale) ** 2,
+    }

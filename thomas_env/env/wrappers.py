@@ -1,0 +1,205 @@
+"""Wrappers: a Gymnasium single-agent env and a fixed-slot parallel env for SuperSuit / SB3.
+
+:func:`single_agent_env` -- one controlled agent (the case's ego by default), everything else
+background (log replay or IDM); a :class:`gymnasium.Env` with the same Dict observation and
+(2,) Box action as the parallel env. It passes :func:`gymnasium.utils.env_checker.check_env`.
+Training stable-baselines3 PPO on it, with the predictions in the observation::
+
+    import thomas_env
+    from stable_baselines3 import PPO
+
+    env = thomas_env.single_agent_env(dynamics={"normalize_actions": True})
+    model = PPO("MultiInputPolicy", env, n_steps=512, batch_size=128, verbose=1)
+    model.learn(total_timesteps=20_000)
+
+:func:`slot_parallel_env` -- SuperSuit's vector envs need the same agents at every step of an
+episode (``pettingzoo_env_to_vec_env_v1`` asserts ``agents == possible_agents``). Tracks enter
+and leave, so this wrapper exposes ``num_slots`` fixed agents ``slot_0 .. slot_{n-1}``: at
+reset slot ``i`` is bound to the ``i``-th controlled agent present (``controlled="initial"`` by
+default: agents entering later are background); a slot without an agent, or whose agent has
+left, collided or gone off-road, is "black-death" padded: zero observation, reward 0, its
+actions ignored, and every slot is done together when the underlying episode ends. With
+``flatten=True`` (default) observations are flattened to one Box (SuperSuit's black-death and
+most SB3 policies want a Box)::
+
+    import supersuit as ss
+    venv = ss.pettingzoo_env_to_vec_env_v1(thomas_env.env.wrappers.slot_parallel_env())
+    venv = ss.concat_vec_envs_v1(venv, 4, num_cpus=0, base_class="stable_baselines3")
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from thomas_env.env.observations import empty_observation
+from thomas_env.env.parallel_env import DEFAULT_PREDICTOR, ThomasParallelEnv
+from thomas_env.errors import ConfigError, EnvError
+
+
+class SingleAgentEnv(gymnasium.Env):
+    """One controlled agent in a logged scene (Gymnasium API).
+
+    Args:
+        scenes, predictor: as :class:`ThomasParallelEnv`.
+        agent: ``"ego"`` (the case's interesting agent, else the first agent present) or a
+            track id present in every scene.
+        render_mode: None, ``"rgb_array"`` or ``"human"``.
+        **cfg: :class:`~thomas_env.env.config.EnvConfig` fields (``controlled`` is set here).
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, scenes=None, predictor=DEFAULT_PREDICTOR, *, agent: str = "ego",
+                 render_mode: str | None = None, **cfg) -> None:
+        if "controlled" in cfg:
+            raise ConfigError("single_agent_env controls one agent: pass agent=, not controlled=")
+        controlled = "ego" if agent == "ego" else (str(agent),)
+        self.par_env = ThomasParallelEnv(scenes, predictor, render_mode=render_mode,
+                                         controlled=controlled, **cfg)
+        self.render_mode = render_mode
+        self.observation_space = self.par_env.observation_space("")
+        self.action_space = self.par_env.action_space("")
+        self.agent: str | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, infos = self.par_env.reset(seed=seed, options=options)
+        if len(self.par_env.agents) != 1:
+            st = self.par_env.sim_state
+            raise EnvError(f"the controlled agent is not present at the start step "
+                           f"(live: {self.par_env.agents})", step=st.t, scene=st.scene.scene_id)
+        self.agent = self.par_env.agents[0]
+        return obs[self.agent], infos[self.agent]
+
+    def step(self, action):
+        if self.agent is None:
+            raise EnvError("call reset() first")
+        if self.agent not in self.par_env.agents:
+            st = self.par_env.sim_state
+            raise EnvError("the episode is over; call reset()", agent=self.agent, step=st.t,
+                           scene=st.scene.scene_id)
+        obs, rew, term, trunc, infos = self.par_env.step({self.agent: action})
+        a = self.agent
+        return obs[a], rew[a], term[a], trunc[a], infos[a]
+
+    def expert_action(self) -> np.ndarray:
+        """The inverse-dynamics action that follows the log for the next step."""
+        return self.par_env.expert_actions()[self.agent]
+
+    def render(self):
+        return self.par_env.render()
+
+    def close(self):
+        self.par_env.close()
+
+
+def single_agent_env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg) -> SingleAgentEnv:
+    """Gymnasium env with one controlled agent; see :class:`SingleAgentEnv`."""
+    return SingleAgentEnv(scenes, predictor, **cfg)
+
+
+class SlotParallelEnv(ParallelEnv):
+    """Fixed agent set ``slot_0 .. slot_{n-1}`` over :class:`ThomasParallelEnv` (see the module
+    docstring).
+
+    Args:
+        scenes, predictor: as :class:`ThomasParallelEnv`.
+        num_slots: number of slots; default the largest number of controlled agents present at
+            the start step over the scenes.
+        flatten: flatten the Dict observation to a Box.
+        render_mode: passed on.
+        **cfg: :class:`~thomas_env.env.config.EnvConfig` fields (``controlled`` defaults to
+            ``"initial"``).
+    """
+
+    metadata = {**ThomasParallelEnv.metadata, "name": "thomas_env_slots_v0"}
+
+    def __init__(self, scenes=None, predictor=DEFAULT_PREDICTOR, *, num_slots: int | None = None,
+                 flatten: bool = True, render_mode: str | None = None, **cfg) -> None:
+        cfg.setdefault("controlled", "initial")
+        self.par_env = ThomasParallelEnv(scenes, predictor, render_mode=render_mode, **cfg)
+        self.render_mode = render_mode
+        if num_slots is None:
+            num_slots = max(len(self._initial(s)) for s in self.par_env.scenes)
+        if num_slots < 1:
+            raise ConfigError("num_slots must be >= 1")
+        self.num_slots = int(num_slots)
+        self.possible_agents = [f"slot_{i}" for i in range(self.num_slots)]
+        self.agents: list[str] = []
+        self.flatten = flatten
+        self._dict_space = self.par_env.observation_space("")
+        self._space = spaces.flatten_space(self._dict_space) if flatten else self._dict_space
+        self._act = self.par_env.action_space("")
+        self._zero = self._encode(empty_observation(self._dict_space))
+        self.slot_agent: dict[str, str | None] = {}
+
+    def _initial(self, scene) -> list[str]:
+        cfg = self.par_env.config
+        start = scene.current_step if cfg.start_step is None else cfg.start_step
+        from thomas_env.env.core import _controlled_mask
+
+        pres = scene.trajectory.valid[:, start]
+        try:
+            m = _controlled_mask(scene, cfg, pres) & pres
+        except EnvError:
+            return []
+        return [str(i) for i in scene.agents.ids[m]]
+
+    def observation_space(self, agent: str):
+        return self._space
+
+    def action_space(self, agent: str):
+        return self._act
+
+    def _encode(self, obs: dict):
+        return spaces.flatten(self._dict_space, obs) if self.flatten else obs
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, infos = self.par_env.reset(seed=seed, options=options)
+        live = list(self.par_env.agents)
+        if len(live) > self.num_slots:
+            raise EnvError(f"{len(live)} controlled agents but only {self.num_slots} slots; "
+                           "pass a larger num_slots", scene=self.par_env.scene.scene_id)
+        self.slot_agent = {s: (live[i] if i < len(live) else None)
+                           for i, s in enumerate(self.possible_agents)}
+        self.agents = list(self.possible_agents)
+        out_obs, out_inf = {}, {}
+        for s, a in self.slot_agent.items():
+            out_obs[s] = self._encode(obs[a]) if a is not None else self._zero.copy()
+            out_inf[s] = {**infos[a], "agent": a} if a is not None else {"agent": None}
+        return out_obs, out_inf
+
+    def step(self, actions):
+        live = set(self.par_env.agents)
+        inner = {a: actions[s] for s, a in self.slot_agent.items()
+                 if a is not None and a in live and s in actions}
+        obs, rew, term, trunc, infos = self.par_env.step(inner)
+        done = not self.par_env.agents
+        out = ({}, {}, {}, {}, {})
+        for s, a in self.slot_agent.items():
+            here = a is not None and a in obs
+            out[0][s] = self._encode(obs[a]) if here else self._zero.copy()
+            out[1][s] = float(rew[a]) if here else 0.0
+            out[2][s] = bool(done and here and term[a])
+            out[3][s] = bool(done)
+            out[4][s] = {**infos[a], "agent": a} if here else {"agent": a}
+        if done:
+            self.agents = []
+        return out
+
+    def state(self):
+        return self.par_env.state()
+
+    def render(self):
+        return self.par_env.render()
+
+    def close(self):
+        self.par_env.close()
+
+
+def slot_parallel_env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg) -> SlotParallelEnv:
+    """Fixed-slot parallel env for SuperSuit / stable-baselines3; see :class:`SlotParallelEnv`."""
+    return SlotParallelEnv(scenes, predictor, **cfg)
