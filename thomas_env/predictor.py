@@ -122,6 +122,14 @@ BUILTINS: dict[str, tuple[str, str]] = {
         "predictors.kinematic:CTRAPredictor",
         "constant turn rate and acceleration, modes from a small set of accelerations/yaw rates",
     ),
+    "thomas-v0": (
+        "predictors.thomas:ThomasPredictor",
+        "THOMAS: hierarchical heatmaps + MR sampling + learned scene-mode recombination (6 joint modes)",
+    ),
+    "thomas-marginal-v0": (
+        "predictors.thomas:ThomasMarginalPredictor",
+        "THOMAS before recombination: K=6 samples per agent paired by rank",
+    ),
 }
 
 

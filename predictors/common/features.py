@@ -1,0 +1,460 @@
+"""From :class:`~thomas_env.datatypes.Snapshot` / :class:`~thomas_env.datatypes.Scene` to arrays.
+
+Frames (THOMAS appendix, "Dataset processing"):
+
+* **original frame**: the snapshot's coordinates.
+* **scene frame**: the original frame translated to the reference agent's current position and
+  rotated so that its current heading points along +x. The reference agent is drawn at random
+  at training time and is the agent nearest the barycentre of the present agents at
+  validation/test time (:func:`snapshot_frame`, the rule of
+  :func:`thomas_env.datatypes.scene_frame`).
+* **agent frame** of agent ``a``: origin at its current position, +x along its current heading
+  (both in the scene frame). Histories, future targets, grid points and the lane points an agent
+  attends to are expressed in its own frame, so the per-agent networks are invariant to where
+  the agent is; the scene frame is what agent-agent interaction and recombination see.
+
+Only agents **present at the current step** (``history.valid[:, -1]``) are encoded and
+forecast; :attr:`SceneFeatures.agent_index` maps them back to the snapshot's agents.
+
+:func:`build_features` makes one :class:`SceneFeatures` (numpy); :func:`collate` stacks many
+into a :class:`Batch` of torch tensors with flat agent / lanelet axes (graph-batching style,
+edges offset per scene) plus a padded ``(B, A_max)`` index for per-scene attention.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from thomas_env.datatypes import LaneGraph, Scene, SceneFrame, Snapshot
+from thomas_env.geometry import resample_polyline, to_frame, wrap_angle
+
+#: per-step history channels: x, y [m] (agent frame), cos/sin of the heading relative to the
+#: current heading, speed [m/s], validity (1 observed, 0 padded)
+HISTORY_CHANNELS = 6
+#: static channels: 4 type groups (vehicle, large vehicle, vulnerable, other), length, width,
+#: size-valid flag
+STATIC_CHANNELS = 7
+#: lane relations, in this order, as LaneGCN uses them
+RELATIONS = ("predecessor", "successor", "left", "right")
+
+_TYPE_GROUP = {
+    "car": 0,
+    "motorcycle": 0,
+    "truck": 1,
+    "bus": 1,
+    "pedestrian": 2,
+    "bicycle": 2,
+    "pedestrian/bicycle": 2,
+}
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """How snapshots become arrays.
+
+    Attributes:
+        history_steps: H, history steps the model reads (the last H of the snapshot; shorter
+            histories are padded as unobserved at the front) [steps].
+        future_steps: T, future steps the model predicts [steps].
+        lane_points: P, centerline points per lanelet (<= 10 in the paper) [points].
+        lane_neighbors: lane points each agent attends to (its local lane context) [points].
+        lane_horizon: the local lane context is the ``lane_neighbors`` lane points nearest the
+            segment from the agent's position to its constant-velocity position after this
+            time [s] ...
+        lane_reach: ... with that segment capped at this length [m].
+        pos_scale: positions fed to the networks are divided by this [m].
+        speed_scale: speeds fed to the networks are divided by this [m/s].
+        size_scale: lengths/widths fed to the networks are divided by this [m].
+    """
+
+    history_steps: int = 10
+    future_steps: int = 30
+    lane_points: int = 10
+    lane_neighbors: int = 32
+    lane_horizon: float = 3.0  # [s]
+    lane_reach: float = 90.0  # [m]
+    pos_scale: float = 50.0  # [m]
+    speed_scale: float = 10.0  # [m/s]
+    size_scale: float = 5.0  # [m]
+
+
+@dataclass(frozen=True, eq=False)
+class SceneFeatures:
+    """One snapshot's model inputs (numpy, float32), N present agents, M lanelets.
+
+    Attributes:
+        frame: original frame -> scene frame transform.
+        num_agents_total: A, the snapshot's agent count.
+        agent_index: (N,) indices of the encoded (present) agents in the snapshot.
+        pose: (N, 3) current x, y [m], heading [rad] in the scene frame.
+        speed: (N,) current speed [m/s].
+        hist: (N, H, 6) history in each agent's frame (see :data:`HISTORY_CHANNELS`).
+        static: (N, 7) type group one-hot, length/width (scaled), size-valid flag.
+        lane_ctr: (M, P, 2) lanelet centerlines [m] in the scene frame.
+        edges: relation name -> (E, 2) int64 lanelet index pairs ``(i, j)``: j is i's
+            predecessor / successor / left / right neighbour (messages flow j -> i).
+        lane_nbr: (N, K) int64 indices into the flattened (M * P) lane points of each agent's
+            local lane context, nearest first; -1 pads.
+        fut: (N, T, 2) logged future [m] in each agent's frame (zeros at inference).
+        fut_valid: (N, T) bool logged future present.
+        loss_mask: (N,) bool, agents whose heatmap/trajectory losses are computed.
+        scene_id: provenance for error messages.
+    """
+
+    frame: SceneFrame
+    num_agents_total: int
+    agent_index: np.ndarray
+    pose: np.ndarray
+    speed: np.ndarray
+    hist: np.ndarray
+    static: np.ndarray
+    lane_ctr: np.ndarray
+    edges: dict
+    lane_nbr: np.ndarray
+    fut: np.ndarray
+    fut_valid: np.ndarray
+    loss_mask: np.ndarray
+    scene_id: str = ""
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.agent_index.shape[0])
+
+    @property
+    def num_lanelets(self) -> int:
+        return int(self.lane_ctr.shape[0])
+
+
+def snapshot_frame(snapshot: Snapshot, reference: int | None = None) -> SceneFrame:
+    """Scene frame of ``snapshot`` (the rule of :func:`thomas_env.datatypes.scene_frame`).
+
+    Args:
+        snapshot: the snapshot (current step = its last history step).
+        reference: index of the reference agent; default the present agent nearest the
+            barycentre of the present agents (validation/test rule).
+    """
+    h = snapshot.history
+    present = h.valid[:, -1]
+    if not present.any():
+        return SceneFrame(origin=np.zeros(2), yaw=0.0, agent=-1)
+    xy = np.stack([h.x[:, -1], h.y[:, -1]], -1)
+    if reference is None:
+        bary = xy[present].mean(axis=0)
+        d = np.where(present, np.hypot(*(xy - bary).T), np.inf)
+        reference = int(np.argmin(d))
+    return SceneFrame(origin=xy[reference].copy(), yaw=float(h.yaw[reference, -1]),
+                      agent=int(reference))
+
+
+def _lane_arrays(lanes: LaneGraph, frame: SceneFrame, p: int) -> tuple[np.ndarray, dict]:
+    m = lanes.num_lanelets
+    if m == 0:
+        ctr = np.zeros((0, p, 2))
+    else:
+        ctr = np.asarray(lanes.centerlines, dtype=np.float64)
+        if ctr.shape[1] != p:
+            ctr = np.stack([resample_polyline(c, p) for c in ctr])
+        ctr = to_frame(ctr, frame.origin, frame.yaw)
+
+    def pairs(e):
+        return np.asarray(e, dtype=np.int64).reshape(-1, 2)
+
+    edges = {
+        "predecessor": pairs(lanes.predecessors),
+        "successor": pairs(lanes.successors),
+        "left": pairs(lanes.left_neighbours),
+        "right": pairs(lanes.right_neighbours),
+    }
+    return ctr.astype(np.float32), edges
+
+
+def _local_lanes(pose: np.ndarray, speed_vec: np.ndarray, lane_ctr: np.ndarray,
+                 cfg: FeatureConfig) -> np.ndarray:
+    """(N, K) nearest lane points to each agent's constant-velocity segment (-1 pads)."""
+    n = pose.shape[0]
+    pts = lane_ctr.reshape(-1, 2).astype(np.float64)
+    k = cfg.lane_neighbors
+    out = np.full((n, k), -1, dtype=np.int64)
+    if len(pts) == 0 or n == 0:
+        return out
+    a = pose[:, :2].astype(np.float64)  # (N, 2)
+    reach = speed_vec * cfg.lane_horizon
+    ln = np.hypot(reach[:, 0], reach[:, 1])
+    reach = reach * np.minimum(1.0, cfg.lane_reach / np.maximum(ln, 1e-9))[:, None]
+    d = pts[None] - a[:, None]  # (N, Q, 2)
+    seg2 = np.maximum((reach**2).sum(-1), 1e-9)[:, None]
+    t = np.clip((d * reach[:, None]).sum(-1) / seg2, 0.0, 1.0)
+    closest = d - t[..., None] * reach[:, None]
+    dist = np.hypot(closest[..., 0], closest[..., 1])  # (N, Q)
+    kk = min(k, len(pts))
+    idx = np.argpartition(dist, kk - 1, axis=1)[:, :kk]
+    order = np.take_along_axis(dist, idx, 1).argsort(axis=1, kind="stable")
+    out[:, :kk] = np.take_along_axis(idx, order, 1)
+    return out
+
+
+def build_features(
+    snapshot: Snapshot,
+    cfg: FeatureConfig,
+    *,
+    reference: int | None = None,
+    future: tuple[np.ndarray, np.ndarray] | None = None,
+    loss_agents: np.ndarray | None = None,
+) -> SceneFeatures:
+    """Arrays for one snapshot (see :class:`SceneFeatures`).
+
+    Args:
+        snapshot: the history view (original frame).
+        cfg: feature settings.
+        reference: reference agent for the scene frame (training draws it at random);
+            default the barycentre rule.
+        future: optional ``(xy (A, T', 2) [m] original frame, valid (A, T') bool)`` logged
+            future for the training targets (T' >= T; the first T steps are used).
+        loss_agents: optional (A,) bool, the snapshot agents whose losses count (default:
+            every present agent with a valid final future step).
+    """
+    hlen = cfg.history_steps
+    h = snapshot.history
+    present = h.valid[:, -1].copy()
+    idx = np.flatnonzero(present)
+    frame = snapshot_frame(snapshot, reference)
+
+    # history: last H steps of the snapshot, front-padded as unobserved
+    def last(a, fill):
+        a = np.asarray(a)[idx]
+        if a.shape[1] >= hlen:
+            return a[:, a.shape[1] - hlen:]
+        pad = np.full((a.shape[0], hlen - a.shape[1]), fill, dtype=a.dtype)
+        return np.concatenate([pad, a], axis=1)
+
+    hx, hy, hyaw = last(h.x, 0.0), last(h.y, 0.0), last(h.yaw, 0.0)
+    hvx, hvy, hv = last(h.vx, 0.0), last(h.vy, 0.0), last(h.valid, False)
+    xy_s = to_frame(np.stack([hx, hy], -1), frame.origin, frame.yaw)  # (N, H, 2) scene frame
+    yaw_s = wrap_angle(hyaw - frame.yaw)
+    c = np.cos(frame.yaw)
+    s = np.sin(frame.yaw)
+    v_s = np.stack([c * hvx + s * hvy, -s * hvx + c * hvy], -1)
+    pose = np.concatenate([xy_s[:, -1], yaw_s[:, -1:]], -1)  # (N, 3)
+    speed = np.hypot(hvx[:, -1], hvy[:, -1])
+
+    ca, sa = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    d = xy_s - pose[:, None, :2]
+    lx = ca[:, None] * d[..., 0] + sa[:, None] * d[..., 1]
+    ly = -sa[:, None] * d[..., 0] + ca[:, None] * d[..., 1]
+    dyaw = yaw_s - pose[:, None, 2]
+    m = hv.astype(np.float64)
+    hist = np.stack(
+        [
+            lx / cfg.pos_scale * m,
+            ly / cfg.pos_scale * m,
+            np.cos(dyaw) * m,
+            np.sin(dyaw) * m,
+            np.hypot(hvx, hvy) / cfg.speed_scale * m,
+            m,
+        ],
+        -1,
+    ).astype(np.float32)
+
+    ag = snapshot.agents
+    n = len(idx)
+    static = np.zeros((n, STATIC_CHANNELS), dtype=np.float32)
+    groups = np.asarray([_TYPE_GROUP.get(str(t), 3) for t in np.asarray(ag.types)[idx]],
+                        dtype=np.int64)
+    static[np.arange(n), groups] = 1.0
+    sv = np.asarray(ag.size_valid)[idx]
+    static[:, 4] = np.where(sv, np.asarray(ag.length)[idx] / cfg.size_scale, 0.0)
+    static[:, 5] = np.where(sv, np.asarray(ag.width)[idx] / cfg.size_scale, 0.0)
+    static[:, 6] = sv
+
+    lane_ctr, edges = _lane_arrays(snapshot.lanes, frame, cfg.lane_points)
+    lane_nbr = _local_lanes(pose, v_s[:, -1], lane_ctr, cfg)
+
+    t = cfg.future_steps
+    fut = np.zeros((n, t, 2), dtype=np.float32)
+    fut_valid = np.zeros((n, t), dtype=bool)
+    if future is not None:
+        fxy, fval = future
+        fxy = np.asarray(fxy)[idx, :t]
+        fval = np.asarray(fval)[idx, :t]
+        tt = fxy.shape[1]
+        fs = to_frame(fxy, frame.origin, frame.yaw) - pose[:, None, :2]
+        fa = np.stack([ca[:, None] * fs[..., 0] + sa[:, None] * fs[..., 1],
+                       -sa[:, None] * fs[..., 0] + ca[:, None] * fs[..., 1]], -1)
+        fut[:, :tt] = np.where(fval[..., None], fa, 0.0)
+        fut_valid[:, :tt] = fval
+    if loss_agents is None:
+        loss_mask = fut_valid[:, -1].copy()
+    else:
+        loss_mask = np.asarray(loss_agents, dtype=bool)[idx] & fut_valid[:, -1]
+    return SceneFeatures(
+        frame=frame,
+        num_agents_total=snapshot.num_agents,
+        agent_index=idx,
+        pose=pose.astype(np.float32),
+        speed=speed.astype(np.float32),
+        hist=hist,
+        static=static,
+        lane_ctr=lane_ctr,
+        edges=edges,
+        lane_nbr=lane_nbr,
+        fut=fut,
+        fut_valid=fut_valid,
+        loss_mask=loss_mask,
+        scene_id=snapshot.scene_id,
+    )
+
+
+def training_features(
+    scene: Scene,
+    cfg: FeatureConfig,
+    rng: np.random.Generator,
+    *,
+    max_agents: int = 8,
+    random_reference: bool = True,
+) -> SceneFeatures:
+    """Training sample of ``scene`` at its current step (paper's recipe).
+
+    The reference agent is drawn at random among the present agents (``random_reference``),
+    and at most ``max_agents`` agents with a logged position at the horizon are drawn at random
+    for the losses; every present agent is still encoded as context.
+    """
+    snap = Snapshot.from_scene(scene, history_steps=cfg.history_steps,
+                               future_steps=cfg.future_steps)
+    s = scene.current_step
+    tr = scene.trajectory
+    fxy = np.stack([tr.x, tr.y], -1)[:, s + 1: s + 1 + cfg.future_steps]
+    fval = tr.valid[:, s + 1: s + 1 + cfg.future_steps]
+    if fxy.shape[1] < cfg.future_steps:  # short log: pad as unobserved
+        pad = cfg.future_steps - fxy.shape[1]
+        fxy = np.concatenate([fxy, np.zeros((fxy.shape[0], pad, 2))], 1)
+        fval = np.concatenate([fval, np.zeros((fval.shape[0], pad), bool)], 1)
+    present = snap.present
+    ref = None
+    if random_reference and present.any():
+        ref = int(rng.choice(np.flatnonzero(present)))
+    cand = np.flatnonzero(present & fval[:, -1])
+    if len(cand) > max_agents:
+        cand = rng.choice(cand, size=max_agents, replace=False)
+    loss_agents = np.zeros(scene.num_agents, dtype=bool)
+    loss_agents[cand] = True
+    return build_features(snap, cfg, reference=ref, future=(fxy, fval), loss_agents=loss_agents)
+
+
+@dataclass
+class Batch:
+    """Many :class:`SceneFeatures` stacked (torch tensors; ``Na`` agents, ``Nl`` lanelets).
+
+    Attributes:
+        hist: (Na, H, 6), static: (Na, 7), pose: (Na, 3), speed: (Na,) as in SceneFeatures.
+        agent_scene: (Na,) long, scene of each agent.
+        scene_agents: (B, A_max) long indices into the agent axis (0 where padded).
+        scene_mask: (B, A_max) bool, real entries of ``scene_agents``.
+        agent_slot: (Na,) long, each agent's column in ``scene_agents``.
+        lane_ctr: (Nl, P, 2) centerlines [m], scene frame of their scene.
+        lane_scene: (Nl,) long scene of each lanelet.
+        edges: relation -> (E, 2) long global lanelet index pairs.
+        lane_nbr: (Na, K) long global flat lane-point indices (-1 pads).
+        fut: (Na, T, 2), fut_valid: (Na, T) bool, loss_mask: (Na,) bool targets.
+        features: the per-scene inputs (frames, agent indices) for decoding outputs.
+    """
+
+    hist: object
+    static: object
+    pose: object
+    speed: object
+    agent_scene: object
+    scene_agents: object
+    scene_mask: object
+    agent_slot: object
+    lane_ctr: object
+    lane_scene: object
+    edges: dict
+    lane_nbr: object
+    fut: object
+    fut_valid: object
+    loss_mask: object
+    features: list = field(default_factory=list)
+
+    @property
+    def num_scenes(self) -> int:
+        return len(self.features)
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.hist.shape[0])
+
+    def to(self, device) -> Batch:
+        """Copy of the batch on ``device``."""
+        kw = {}
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if name == "edges":
+                v = {k: e.to(device) for k, e in v.items()}
+            elif hasattr(v, "to"):
+                v = v.to(device)
+            kw[name] = v
+        return Batch(**kw)
+
+
+def collate(items: Sequence[SceneFeatures]) -> Batch:
+    """Stack scenes into one :class:`Batch` (offsets lanelet edges and lane-point indices)."""
+    import torch
+
+    b = len(items)
+    counts = [it.num_agents for it in items]
+    amax = max([1, *counts])
+    scene_agents = np.zeros((b, amax), dtype=np.int64)
+    scene_mask = np.zeros((b, amax), dtype=bool)
+    agent_scene, agent_slot = [], []
+    off = 0
+    for i, c in enumerate(counts):
+        scene_agents[i, :c] = np.arange(off, off + c)
+        scene_mask[i, :c] = True
+        agent_scene.append(np.full(c, i, dtype=np.int64))
+        agent_slot.append(np.arange(c, dtype=np.int64))
+        off += c
+    p = items[0].lane_ctr.shape[1] if items else 10
+    lane_off = 0
+    edges = {r: [] for r in RELATIONS}
+    nbrs, lane_scene = [], []
+    for i, it in enumerate(items):
+        for r in RELATIONS:
+            edges[r].append(it.edges[r] + lane_off)
+        nb = it.lane_nbr.copy()
+        nb[nb >= 0] += lane_off * p
+        nbrs.append(nb)
+        lane_scene.append(np.full(it.num_lanelets, i, dtype=np.int64))
+        lane_off += it.num_lanelets
+
+    def cat(name, dtype=None):
+        arrs = [getattr(it, name) for it in items]
+        out = np.concatenate(arrs, axis=0) if arrs else np.zeros(0)
+        return torch.from_numpy(np.ascontiguousarray(out if dtype is None else out.astype(dtype)))
+
+    def cat_list(arrs, shape_tail, dtype):
+        if not arrs:
+            return torch.zeros((0, *shape_tail), dtype=dtype)
+        return torch.from_numpy(np.ascontiguousarray(np.concatenate(arrs, axis=0)))
+
+    k = items[0].lane_nbr.shape[1] if items else 0
+    return Batch(
+        hist=cat("hist"),
+        static=cat("static"),
+        pose=cat("pose"),
+        speed=cat("speed"),
+        agent_scene=cat_list(agent_scene, (), torch.long),
+        scene_agents=torch.from_numpy(scene_agents),
+        scene_mask=torch.from_numpy(scene_mask),
+        agent_slot=cat_list(agent_slot, (), torch.long),
+        lane_ctr=cat("lane_ctr"),
+        lane_scene=cat_list(lane_scene, (), torch.long),
+        edges={r: cat_list(edges[r], (2,), torch.long) for r in RELATIONS},
+        lane_nbr=cat_list(nbrs, (k,), torch.long),
+        fut=cat("fut"),
+        fut_valid=cat("fut_valid"),
+        loss_mask=cat("loss_mask"),
+        features=list(items),
+    )

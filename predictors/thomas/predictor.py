@@ -1,0 +1,125 @@
+"""THOMAS predictor plugins.
+
+* ``thomas-v0`` (:class:`ThomasPredictor`): the full model; its L = 6 joint scene modes are the
+  recombined endpoints (soft combination by default, ``hard=True`` for hard selection) with
+  their full trajectories, and the scene-mode scores as probabilities.
+* ``thomas-marginal-v0`` (:class:`ThomasMarginalPredictor`): the same model before
+  recombination; joint mode k pairs every agent's k-th sample (samples are ranked by the
+  probability mass they captured), with probability the mean over agents of the k-th samples'
+  normalised masses.
+
+Both load the shipped checkpoint ``predictors/thomas/checkpoints/thomas-v0.pt`` by default and
+any other with ``checkpoint=PATH``; both also return the K per-agent samples as
+``marginal_trajectories`` / ``marginal_probabilities``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from predictors.common.adapter import SceneOutput, ScenePredictor
+from predictors.common.checkpoint import load_into, read_checkpoint
+from predictors.common.features import SceneFeatures, collate
+from predictors.thomas.config import ThomasConfig
+from predictors.thomas.model import ARCH, VERSION, ThomasModel
+from thomas_env.errors import CheckpointError
+from thomas_env.predictor import Predictor
+
+#: the checkpoint shipped with the package
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "thomas-v0.pt"
+
+
+def load_model(checkpoint: str | os.PathLike | None = None) -> tuple[ThomasModel, dict]:
+    """Build a :class:`ThomasModel` from a checkpoint (default: the shipped one).
+
+    Returns:
+        (model in eval mode, the checkpoint's ``meta`` dict).
+
+    Raises:
+        CheckpointError: missing file, other architecture/version, bad config, or parameters
+            that do not match (named with both shapes).
+    """
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    if checkpoint is None and not path.is_file():
+        raise CheckpointError(
+            f"{path}: the shipped THOMAS checkpoint is missing; train one with "
+            "`thomas-env train --predictor thomas-v0 --out PATH` and pass checkpoint=PATH"
+        )
+    ck = read_checkpoint(path, arch=ARCH, version=VERSION)
+    try:
+        cfg = ThomasConfig.from_dict(ck.get("config", {}))
+    except CheckpointError as e:
+        raise CheckpointError(f"{path}: {e}") from e
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: bad config ({e})") from e
+    model = ThomasModel(cfg)
+    load_into(model, ck["state_dict"], source=str(path))
+    model.eval()
+    return model, dict(ck.get("meta", {}))
+
+
+class ThomasPredictor(ScenePredictor, Predictor):
+    """``thomas-v0``: THOMAS with scene-mode recombination (joint forecasts).
+
+    Args:
+        checkpoint: checkpoint path (default: the shipped ``thomas-v0.pt``).
+        model: an in-memory :class:`ThomasModel` instead of a checkpoint (training, tests).
+        hard: hard selection in the recombination (default: the checkpoint's config, soft).
+        refine: refinement counts (N1, N2) overriding the config (the appendix's N sweep).
+        dense: use the dense decoder (every 0.5 m point) instead of the hierarchy.
+        oversize: ``"split"`` (default; warn and predict in groups of nearby agents) or
+            ``"error"`` for scenes with more than ``max_agents`` present agents.
+        max_agents: agents per pass (default: the config's, 128).
+        batch_scenes: scenes per forward pass.
+        threads: torch CPU threads to use (default: leave torch's setting).
+    """
+
+    name = "thomas-v0"
+    joint = True
+
+    def __init__(self, checkpoint: str | os.PathLike | None = None, *,
+                 model: ThomasModel | None = None, hard: bool | None = None,
+                 refine: tuple[int, ...] | None = None, dense: bool = False,
+                 oversize: str = "split", max_agents: int | None = None,
+                 batch_scenes: int = 16, threads: int | None = None) -> None:
+        if model is None:
+            model, meta = load_model(checkpoint)
+        else:
+            meta = {}
+        self.model = model
+        self.meta = meta
+        cfg = model.cfg
+        self.cfg = cfg
+        self.features_cfg = cfg.features
+        self.hard = hard
+        self.refine = None if refine is None else tuple(int(n) for n in refine)
+        if self.refine is not None:
+            # validates the counts against the grid
+            type(cfg.decoder)(**{**cfg.decoder.__dict__, "refine": self.refine})
+        self.dense = bool(dense)
+        self.oversize = oversize
+        self.max_agents = int(max_agents or cfg.max_agents)
+        self.batch_scenes = int(batch_scenes)
+        self.threads = threads
+        self.num_modes = cfg.recombination.modes if self.joint else cfg.sampler.k
+
+    def _run(self, feats: list[SceneFeatures]) -> list[SceneOutput]:
+        if self.threads:
+            torch.set_num_threads(int(self.threads))
+        was_training = self.model.training
+        self.model.eval()
+        try:
+            return self.model.infer(collate(feats), dense=self.dense, refine=self.refine,
+                                    hard=self.hard, joint=self.joint)
+        finally:
+            self.model.train(was_training)
+
+
+class ThomasMarginalPredictor(ThomasPredictor):
+    """``thomas-marginal-v0``: the same model before recombination (samples paired by rank)."""
+
+    name = "thomas-marginal-v0"
+    joint = False

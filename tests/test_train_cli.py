@@ -1,0 +1,99 @@
+"""``thomas-env train``: trains from an INTERACTION-layout folder, writes a resumable checkpoint,
+prints one JSON object with --json, validates per epoch, refuses unknown predictors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from thomas_env.cli import main
+from thomas_env.commands.train import TRAINERS, get_trainer, register_trainer
+from thomas_env.data import write_case_file, write_osm
+from thomas_env.errors import ConfigError
+from thomas_env.testing import synthetic_scene
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on a shared CPU two OpenMP threads stall whenever another process
+    takes a core (tests run 10x slower); restored afterwards."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("interaction")
+    scenes = [synthetic_scene(num_agents=4, seed=i) for i in range(5)]
+    (root / "maps").mkdir()
+    (root / "train").mkdir()
+    (root / "val").mkdir()
+    write_osm(scenes[0].lanes, root / "maps" / "synthetic.osm")
+    write_case_file(scenes[:3], root / "train" / "synthetic_train.csv", kind="train")
+    write_case_file(scenes[3:], root / "val" / "synthetic_val.csv", kind="val")
+    return root
+
+
+def test_train_writes_a_resumable_checkpoint_and_one_json_object(data_root, tmp_path, capsys):
+    out = tmp_path / "thomas.pt"
+    args = ["train", "--predictor", "thomas-v0", "--data", str(data_root), "--epochs", "1",
+            "--out", str(out), "--seed", "1", "--threads", "1", "--quiet", "--json"]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)  # exactly one JSON object on stdout
+    assert summary["epochs"] == 1 and summary["train_scenes"] == 3
+    assert summary["val_scenes"] == 2
+    assert "val_minSFDE" in summary["final"] and "val_cSMR" in summary["final"]
+    assert "epoch 1" in captured.err  # per-epoch log on stderr
+    ck = torch.load(out, weights_only=True)
+    assert ck["arch"] == "thomas" and ck["train_state"]["epoch"] == 1
+    assert "thomas-env train --predictor thomas-v0" in ck["meta"]["command"]
+    # resume to two epochs
+    assert main(args[:6] + ["2", "--out", str(out), "--resume", str(out), "--threads", "1",
+                            "--quiet", "--json", "--no-val"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["epochs"] == 2
+    assert torch.load(out, weights_only=True)["train_state"]["epoch"] == 2
+    # the checkpoint is usable by the plugin
+    from predictors.thomas import ThomasPredictor
+    from thomas_env.testing import check_predictor
+
+    check_predictor(ThomasPredictor(checkpoint=out))
+
+
+def test_train_without_a_val_split_notes_it(data_root, tmp_path, capsys):
+    only_train = tmp_path / "root"
+    (only_train / "train").mkdir(parents=True)
+    (only_train / "maps").mkdir()
+    for sub in ("train", "maps"):
+        for f in (data_root / sub).iterdir():
+            (only_train / sub / f.name).write_bytes(f.read_bytes())
+    assert main(["train", "--predictor", "thomas-v0", "--data", str(only_train), "--epochs",
+                 "1", "--threads", "1", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert "no validation data" in captured.err
+    assert "thomas-v0: 1 epochs" in captured.out
+
+
+def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):
+    assert main(["train", "--predictor", "nope-v0", "--data", str(data_root)]) == 2
+    assert "no trainer for predictor 'nope-v0'" in capsys.readouterr().err
+    assert main(["train", "--predictor", "thomas-v0", "--data", str(data_root),
+                 "--epochs", "0"]) == 2
+    assert "--epochs must be >= 1" in capsys.readouterr().err
+
+
+def test_trainer_registry():
+    assert TRAINERS["thomas-marginal-v0"] == TRAINERS["thomas-v0"]
+    assert callable(get_trainer("thomas-v0"))
+    register_trainer("my-model-v0", "predictors.thomas.train:train")
+    assert get_trainer("my-model-v0") is get_trainer("thomas-v0")
+    with pytest.raises(ConfigError, match="already registered"):
+        register_trainer("my-model-v0", "other.module:train")
+    with pytest.raises(ConfigError, match="module:function"):
+        register_trainer("x-v0", "no_colon")
+    del TRAINERS["my-model-v0"]
