@@ -75,13 +75,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except Exception as e:  # click usage errors
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
-            e.show()
-            return 2
-        if isinstance(e, click.exceptions.Abort):
+    except Exception as e:
+        # usage errors of the (possibly vendored) click inside typer: ClickException-like
+        show = getattr(e, "show", None)
+        if callable(show) and hasattr(e, "exit_code"):
+            show()
+            return int(e.exit_code or 2)
+        if type(e).__name__ == "Abort":
             return 1
         raise
     return 0
