@@ -130,6 +130,34 @@ BUILTINS: dict[str, tuple[str, str]] = {
         "predictors.thomas:ThomasMarginalPredictor",
         "THOMAS before recombination: K=6 samples per agent paired by rank",
     ),
+    "ilvm-v0": (
+        "predictors.ilvm:ILVMPredictor",
+        "ILVM: implicit latent variable model on the shared encoder (uniform mode probabilities)",
+    ),
+    "scene-transformer-v0": (
+        "predictors.scene_transformer:SceneTransformerPredictor",
+        "SceneTransformer-style joint decoder: F=6 futures with per-future agent self-attention",
+    ),
+    "scalar-marginal-v0": (
+        "predictors.ablations.predictor:ScalarMarginalPredictor",
+        "ablation: scalar multimodal regression head, marginal loss",
+    ),
+    "scalar-joint-v0": (
+        "predictors.ablations.predictor:ScalarJointPredictor",
+        "ablation: scalar multimodal regression head, joint (scene-level) loss",
+    ),
+    "heatmap-learned-marginal-v0": (
+        "predictors.ablations.predictor:HeatmapLearnedMarginalPredictor",
+        "ablation: THOMAS heatmap + learned endpoint sampling, marginal loss",
+    ),
+    "heatmap-learned-joint-v0": (
+        "predictors.ablations.predictor:HeatmapLearnedJointPredictor",
+        "ablation: THOMAS heatmap + learned endpoint sampling, joint loss",
+    ),
+    "thomas-collision-aware-v0": (
+        "predictors.ablations.predictor:CollisionAwarePredictor",
+        "ablation: THOMAS heatmap + collision-aware algorithmic sampling (appendix)",
+    ),
 }
 
 

@@ -170,24 +170,52 @@ def register(app: typer.Typer) -> None:
         ),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar."),
+        no_sweep: bool = typer.Option(
+            False, "--no-sweep", help="Skip the decoder's N sweep (speed/coverage plot)."
+        ),
     ) -> None:
         """Run every built-in predictor on the bundled default validation split.
 
-        Built-ins that cannot be loaded here (missing weights or optional dependencies) are
+        Prints the paper's Table 1 (ILVM, SceneTransformer, THOMAS) and Table 2 (ablations) with
+        the evaluation table of every predictor, and writes Markdown, CSV, JSON and two plots
+        (joint metrics bar chart; MR_6 against inference time over THOMAS's N sweep) into
+        --out. Built-ins that cannot be loaded (missing weights or optional dependencies) are
         skipped with the reason on stderr (and in the JSON's ``skipped`` list).
         """
-        predictors, skipped = builtin_predictors()
-        if not predictors:
-            reasons = "; ".join(f"{s['predictor']}: {s['reason']}" for s in skipped)
-            raise ConfigError(f"no built-in predictor could be loaded ({reasons})")
-        for s in skipped:
-            _err(f"skipping {s['predictor']}: {s['reason']}")
-        scenes, where = load_eval_scenes(data, split, max_cases)
-        _run_and_report(
-            predictors, scenes, where=where, split=split, k=k, collision=collision,
-            miss="interaction", miss_speed="own", batch_size=batch_size, workers=workers,
-            out=out, json_out=json_out, progress=progress, extra={"skipped": skipped},
+        import json
+
+        from thomas_env.evaluation.paper import report_markdown, run_benchmark
+
+        sweep = () if no_sweep else None
+        kwargs = {} if sweep is None else {"sweep": sweep}
+        report = run_benchmark(
+            data=data, split=split, out=out, progress=progress, max_cases=max_cases, k=k,
+            collision=collision, batch_size=batch_size, workers=workers, **kwargs,
         )
+        if json_out:
+            typer.echo(json.dumps(report, allow_nan=False, default=str))
+            return
+        typer.echo(report_markdown(report))
+        typer.echo(_results_markdown(report["results"], report.get("kernel", "")))
+
+
+def _results_markdown(rows: list[dict], kernel: str) -> str:
+    """Every evaluated predictor in the Table 1 column layout (rates in %)."""
+    cols = [("minADE", 1), ("minFDE", 1), ("MR", 100), ("minSADE", 1), ("minSFDE", 1),
+            ("SMR", 100), ("SCR", 100), ("cSMR", 100)]
+
+    def cell(v, scale):
+        return "-" if v is None else f"{v * scale:.2f}" if scale == 1 else f"{v * scale:.1f}"
+
+    head = ("| predictor | minADE [m] | minFDE [m] | MR [%] | minSADE [m] | minSFDE [m] | "
+            "SMR [%] | SCR [%] | cSMR [%] | cases | ms/scene |")
+    lines = [f"All predictors (kernel {kernel}):", "", head, "|---" * 11 + "|"]
+    for r in rows:
+        vals = " | ".join(cell(r.get(c), sc) for c, sc in cols)
+        ms = r.get("ms_per_scene")
+        lines.append(f"| {r['predictor']} | {vals} | {r.get('cases', '-')} | "
+                     f"{'-' if ms is None else f'{ms:.1f}'} |")
+    return "\n".join(lines) + "\n"
 
 
 def builtin_predictors() -> tuple[list, list[dict]]:

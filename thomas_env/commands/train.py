@@ -33,6 +33,12 @@ from thomas_env.errors import ConfigError, DataError
 TRAINERS: dict[str, str] = {
     "thomas-v0": "predictors.thomas.train:train",
     "thomas-marginal-v0": "predictors.thomas.train:train",
+    "ilvm-v0": "predictors.ilvm.train:train",
+    "scene-transformer-v0": "predictors.scene_transformer.train:train",
+    "scalar-marginal-v0": "predictors.ablations.train:train_scalar_marginal",
+    "scalar-joint-v0": "predictors.ablations.train:train_scalar_joint",
+    "heatmap-learned-marginal-v0": "predictors.ablations.train:train_learned_marginal",
+    "heatmap-learned-joint-v0": "predictors.ablations.train:train_learned_joint",
 }
 
 

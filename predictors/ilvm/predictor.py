@@ -1,0 +1,30 @@
+"""``ilvm-v0``: the ILVM baseline as a predictor plugin (shipped checkpoint by default)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from predictors.ablations.endpoint import CheckpointPredictor
+from predictors.ilvm.config import ILVMConfig
+from predictors.ilvm.model import ILVMModel
+
+#: the checkpoint shipped with the package (trained on the bundled train split; see README)
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "ilvm-v0.pt"
+
+
+class ILVMPredictor(CheckpointPredictor):
+    """ILVM: K = 6 joint samples from the latent prior, uniform scene-mode probabilities.
+
+    Args:
+        checkpoint: checkpoint path (default: the shipped ``checkpoints/ilvm-v0.pt``).
+        oversize: ``"split"`` (default) or ``"error"`` for scenes with more than
+            ``max_agents`` present agents.
+        batch_scenes: scenes per forward pass.
+        device: torch device.
+    """
+
+    model_cls = ILVMModel
+    config_cls = ILVMConfig
+    default_checkpoint = DEFAULT_CHECKPOINT
+    predictor_id = "ilvm-v0"
+    name = "ilvm-v0"

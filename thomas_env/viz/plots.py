@@ -1,0 +1,97 @@
+"""Benchmark plots (matplotlib, headless Agg canvas).
+
+* :func:`joint_metrics_bar`: grouped bar chart of the joint metrics (SMR, SCR, cSMR in %, one
+  group per metric, one bar per predictor).
+* :func:`n_sweep_plot`: marginal MR_6 against inference time per scene for the hierarchical
+  decoder's refinement count N (the THOMAS appendix's speed / coverage figure).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+JOINT_BARS = ("SMR", "SCR", "cSMR")
+
+
+def _figure(size: tuple[float, float]):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def joint_metrics_bar(results: Sequence[dict], path: str | Path, *,
+                      metrics: Sequence[str] = JOINT_BARS, kernel: str = "",
+                      title: str = "Joint metrics (K = 6)") -> Path:
+    """Grouped bars of joint rates, one group per metric, one bar per predictor.
+
+    Args:
+        results: entries of ``thomas-env evaluate --json`` (rates as fractions; missing or
+            None values are drawn as empty bars).
+        path: output ``.png``.
+        metrics: rate keys to draw (plotted in %).
+        kernel: collision kernel used for SCR / cSMR (shown in the title).
+        title: figure title.
+
+    Returns:
+        The path written.
+    """
+    import numpy as np
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = [r["predictor"] for r in results]
+    n = max(len(names), 1)
+    fig = _figure((max(6.0, 1.2 + 0.45 * n * len(metrics)), 4.2))
+    ax = fig.add_subplot(1, 1, 1)
+    width = 0.8 / n
+    x = np.arange(len(metrics))
+    cmap = __import__("matplotlib").colormaps["tab20"]
+    for i, r in enumerate(results):
+        vals = [r.get(m) for m in metrics]
+        h = [100.0 * v if v is not None else 0.0 for v in vals]
+        ax.bar(x - 0.4 + width * (i + 0.5), h, width, label=r["predictor"], color=cmap(i % 20))
+    ax.set_xticks(x)
+    ax.set_xticklabels([f"{m} [%]" for m in metrics])
+    ax.set_ylabel("%")
+    ax.set_title(title + (f", {kernel} kernel" if kernel else ""))
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, bbox_inches="tight")
+    return path
+
+
+def n_sweep_plot(sweep: dict, path: str | Path) -> Path:
+    """MR_K [%] against inference ms per scene, one point per refinement count N.
+
+    Args:
+        sweep: from :func:`thomas_env.evaluation.paper.run_sweep` (``points`` with ``n``,
+            ``MR``, ``ms_per_scene``).
+        path: output ``.png``.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pts = [p for p in sweep.get("points", []) if p.get("MR") is not None
+           and p.get("ms_per_scene") is not None]
+    fig = _figure((5.5, 4.0))
+    ax = fig.add_subplot(1, 1, 1)
+    xs = [p["ms_per_scene"] for p in pts]
+    ys = [100.0 * p["MR"] for p in pts]
+    ax.plot(xs, ys, "o-")
+    for p, x, y in zip(pts, xs, ys, strict=True):
+        ax.annotate(f"N={p['n']}", (x, y), textcoords="offset points", xytext=(4, 4),
+                    fontsize=8)
+    ax.set_xlabel("inference time per scene [ms]")
+    ax.set_ylabel(f"marginal MR_{sweep.get('k', 6)} [%]")
+    ax.set_title(f"{sweep.get('predictor', '')}: N sweep on {sweep.get('cases', '?')} cases")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, bbox_inches="tight")
+    return path
