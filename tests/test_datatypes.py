@@ -3,7 +3,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from thomas_env.datatypes import JointPrediction, Snapshot, denormalize_scene, normalize_scene, scene_frame
+from thomas_env.datatypes import (
+    JointPrediction,
+    Snapshot,
+    denormalize_scene,
+    normalize_scene,
+    scene_frame,
+)
 from thomas_env.errors import DataError, PredictorError
 from thomas_env.testing.synthetic import synthetic_scene
 
@@ -42,7 +48,7 @@ def test_normalisation_reference_is_nearest_barycentre_and_inverse_exact():
         np.testing.assert_allclose(getattr(back.trajectory, name), getattr(tr, name), atol=1e-9)
     dyaw = np.angle(np.exp(1j * (back.trajectory.yaw - tr.yaw)))
     assert np.abs(dyaw[tr.valid]).max() < 1e-9
-    for a, b in zip(back.lanes.left_bounds, s.lanes.left_bounds):
+    for a, b in zip(back.lanes.left_bounds, s.lanes.left_bounds, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-9)
 
 

@@ -110,8 +110,10 @@ def test_run_benchmark_writes_tables_json_and_plots(tmp_path):
     scenes = [synthetic_scene(num_agents=4, seed=i) for i in range(3)]
     preds = [_cv_like("ilvm-v0", 0.9), _cv_like("thomas-v0", 1.1), "constant-velocity-v0",
              "no-such-predictor-v0"]
+    from thomas_env.viz.plots import write_benchmark_plots
+
     rep = run_benchmark(scenes=scenes, out=tmp_path, progress=False, predictors=preds,
-                        sweep=None)
+                        sweep=None, plotter=write_benchmark_plots)
     ids = [r["predictor"] for r in rep["results"]]
     assert ids == ["constant-velocity-v0", "ilvm-v0", "thomas-v0"]
     for r in rep["results"]:
@@ -130,6 +132,8 @@ def test_run_benchmark_writes_tables_json_and_plots(tmp_path):
     assert saved["table2"]["rows"][0]["predictor"] == "scalar-marginal-v0"
     assert saved["n_sweep"] == {"skipped": "disabled"}
     assert "Table 1" in (tmp_path / "tables.md").read_text()
+    assert saved["files"]["joint_metrics_plot"].endswith("joint_metrics.png")
+    assert saved["files"]["json"].endswith("results.json")
 
 
 def test_sweep_reports_each_n_and_plots(tmp_path):

@@ -185,12 +185,14 @@ def register(app: typer.Typer) -> None:
         import json
 
         from thomas_env.evaluation.paper import report_markdown, run_benchmark
+        from thomas_env.viz.plots import write_benchmark_plots
 
         sweep = () if no_sweep else None
         kwargs = {} if sweep is None else {"sweep": sweep}
         report = run_benchmark(
             data=data, split=split, out=out, progress=progress, max_cases=max_cases, k=k,
-            collision=collision, batch_size=batch_size, workers=workers, **kwargs,
+            collision=collision, batch_size=batch_size, workers=workers,
+            plotter=write_benchmark_plots, **kwargs,
         )
         if json_out:
             typer.echo(json.dumps(report, allow_nan=False, default=str))

@@ -1,6 +1,11 @@
 """Frozen numpy dataclasses: :class:`Scene`, :class:`Trajectory`, :class:`LaneGraph`, ..."""
 
-from thomas_env.datatypes.normalize import SceneFrame, denormalize_scene, normalize_scene, scene_frame
+from thomas_env.datatypes.normalize import (
+    SceneFrame,
+    denormalize_scene,
+    normalize_scene,
+    scene_frame,
+)
 from thomas_env.datatypes.prediction import FUTURE_STEPS, HISTORY_STEPS, JointPrediction, Snapshot
 from thomas_env.datatypes.scene import (
     AGENT_TYPES,

@@ -287,9 +287,16 @@ def report_markdown(report: dict) -> str:
     return "\n".join(parts)
 
 
-def write_report(report: dict, out_dir: str | Path, *, plots: bool = True) -> dict[str, str]:
-    """Write ``tables.md``, ``table1.csv``, ``table2.csv``, ``benchmark.json`` (and the two
-    plots, ``joint_metrics.png`` and ``n_sweep.png``) into ``out_dir``.
+def write_report(report: dict, out_dir: str | Path, *, plotter=None) -> dict[str, str]:
+    """Write ``tables.md``, ``table1.csv``, ``table2.csv`` and ``benchmark.json`` into
+    ``out_dir`` (and the plots, when a ``plotter`` is given).
+
+    Args:
+        report: from :func:`run_benchmark`.
+        out_dir: output directory (created).
+        plotter: optional ``plotter(report, out_dir) -> {kind: path}``, e.g.
+            :func:`thomas_env.viz.plots.write_benchmark_plots` (the viz layer sits above this
+            one, so the caller passes it in); its files are listed in ``benchmark.json``.
 
     Returns:
         kind -> path written.
@@ -305,18 +312,12 @@ def write_report(report: dict, out_dir: str | Path, *, plots: bool = True) -> di
     paths["tables_markdown"].write_text(report_markdown(report), encoding="utf-8")
     paths["table1_csv"].write_text(table_csv(report["table1"]), encoding="utf-8")
     paths["table2_csv"].write_text(table_csv(report["table2"]), encoding="utf-8")
-    if plots:
-        from thomas_env.viz.plots import joint_metrics_bar, n_sweep_plot
-
-        paths["joint_metrics_plot"] = joint_metrics_bar(report["results"],
-                                                         out / "joint_metrics.png",
-                                                         kernel=report.get("kernel", ""))
-        sweep = report.get("n_sweep") or {}
-        if sweep.get("points"):
-            paths["n_sweep_plot"] = n_sweep_plot(sweep, out / "n_sweep.png")
     written = {k: str(v) for k, v in paths.items()}
-    paths["benchmark_json"].write_text(json.dumps({**report, "files": written}, indent=2,
-                                        allow_nan=False) + "\n", encoding="utf-8")
+    if plotter is not None:
+        written.update({k: str(v) for k, v in plotter(report, out).items()})
+    files = {**dict(report.get("files") or {}), **written}
+    paths["benchmark_json"].write_text(json.dumps({**report, "files": files}, indent=2,
+                                                  allow_nan=False) + "\n", encoding="utf-8")
     return written
 
 
@@ -436,7 +437,7 @@ def run_benchmark(
     scenes: Sequence | None = None,
     sweep: Sequence[int] | None = DEFAULT_SWEEP,
     sweep_cases: int = 120,
-    plots: bool = True,
+    plotter=None,
 ) -> dict:
     """Evaluate every built-in predictor and lay the results out as the paper's tables.
 
@@ -445,8 +446,8 @@ def run_benchmark(
             v1.2 download), or None / ``"default"`` for the bundled default data.
         split: split folder (``val`` by default).
         out: directory for ``tables.md``, ``table1.csv``, ``table2.csv``, ``benchmark.json``,
-            the evaluation's ``results.*`` / ``cases.jsonl`` and the two plots (None: write
-            nothing).
+            the evaluation's ``results.*`` / ``cases.jsonl`` (and the plots, see ``plotter``);
+            None: write nothing.
         progress: progress bars and notes on stderr.
         max_cases: evaluate at most this many cases (None: all).
         k: modes scored (K).
@@ -459,7 +460,9 @@ def run_benchmark(
             sweep).
         sweep_cases: cases used by the sweep, evenly spread over the split
             (:func:`spread_subset`).
-        plots: write the two plots into ``out``.
+        plotter: ``plotter(report, out) -> {kind: path}`` writing the plots into ``out``;
+            the CLI passes :func:`thomas_env.viz.plots.write_benchmark_plots` (grouped bars of
+            the joint metrics, MR_6 against ms for the N sweep). None: no plots.
 
     Returns:
         ``{"results": [...], "table1": ..., "table2": ..., "n_sweep": ..., "skipped": [...],
@@ -538,13 +541,12 @@ def run_benchmark(
                   "paper": "distances m, rates %"},
     }
     report["seconds"] = time.perf_counter() - t0
-    files: dict[str, str] = {}
+    report["files"] = {}
     if out is not None:
-        files.update({k2: str(v) for k2, v in result.write(out).items()})
-        files.update(write_report(report, out, plots=plots))
-        for kind, p in files.items():
+        report["files"] = {k2: str(v) for k2, v in result.write(out).items()}
+        report["files"].update(write_report(report, out, plotter=plotter))
+        for kind, p in report["files"].items():
             note(f"wrote {kind}: {p}")
-    report["files"] = files
     return report
 
 

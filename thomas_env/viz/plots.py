@@ -4,6 +4,8 @@
   group per metric, one bar per predictor).
 * :func:`n_sweep_plot`: marginal MR_6 against inference time per scene for the hierarchical
   decoder's refinement count N (the THOMAS appendix's speed / coverage figure).
+* :func:`write_benchmark_plots`: both, for a :func:`thomas_env.evaluation.paper.run_benchmark`
+  report (pass it as ``run_benchmark(..., plotter=write_benchmark_plots)``).
 """
 
 from __future__ import annotations
@@ -95,3 +97,18 @@ def n_sweep_plot(sweep: dict, path: str | Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, bbox_inches="tight")
     return path
+
+
+def write_benchmark_plots(report: dict, out_dir: str | Path) -> dict[str, Path]:
+    """``joint_metrics.png`` and (when the sweep ran) ``n_sweep.png`` for a benchmark report.
+
+    Returns:
+        kind (``joint_metrics_plot``, ``n_sweep_plot``) -> path written.
+    """
+    out = Path(out_dir)
+    paths = {"joint_metrics_plot": joint_metrics_bar(report["results"], out / "joint_metrics.png",
+                                                     kernel=report.get("kernel", ""))}
+    sweep = report.get("n_sweep") or {}
+    if sweep.get("points"):
+        paths["n_sweep_plot"] = n_sweep_plot(sweep, out / "n_sweep.png")
+    return paths
