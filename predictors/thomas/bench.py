@@ -12,7 +12,9 @@ whenever another process takes a core, which makes timings swing by an order of 
 Keys of the result (``--json``): ``points_evaluated`` (grid points scored per agent by the
 hierarchical decoder, 1,856 with the paper's settings), ``dense_points`` (147,456), ``ms_32``,
 ``ms_128`` (hierarchical), ``dense_ms_32``, ``dense_ms_128``, the ratios ``ratio_128_32``,
-``dense_ratio_32`` and ``dense_ratio_128`` (dense / hierarchical), ``threads``, ``device``,
+``dense_ratio_32`` and ``dense_ratio_128`` (dense / hierarchical), ``per_agent_ms`` and
+``scene_ms`` (the line ``t(n) = scene_ms + n per_agent_ms`` through the two hierarchical
+timings: the shared per-scene work and the decoder's per-agent work), ``threads``, ``device``,
 ``weights``, ``repeats``. ``--quick`` times one repetition and skips the dense 128-agent run
 (``dense_ms_128`` is then null).
 """
@@ -85,6 +87,12 @@ def run(quick: bool = False) -> dict:
         return None if a is None or b is None or b <= 0 else float(a / b)
 
     out["ratio_128_32"] = ratio(out["ms_128"], out["ms_32"])
+    # t(n) = scene_ms + n * per_agent_ms through the two hierarchical timings: the ratio target
+    # (128 / 32 <= 3.2) holds exactly when scene_ms >= 11.6 per_agent_ms
+    lo, hi = SIZES
+    per_agent = (out[f"ms_{hi}"] - out[f"ms_{lo}"]) / (hi - lo)
+    out["per_agent_ms"] = per_agent
+    out["scene_ms"] = out[f"ms_{lo}"] - lo * per_agent
     out["dense_ratio_32"] = ratio(out["dense_ms_32"], out["ms_32"])
     out["dense_ratio_128"] = ratio(out["dense_ms_128"], out["ms_128"])
     out.update({
@@ -121,6 +129,8 @@ def format_result(result: dict) -> str:
         f"{rt(None if result['dense_ms_128'] is None else result['dense_ms_128'] / result['dense_ms_32']):>9}",
         f"{'dense/hier':<14}{rt(result['dense_ratio_32']):>16}{rt(result['dense_ratio_128']):>17}",
         "",
+        f"linear fit t(n) = {result['scene_ms']:.1f} ms + n x {result['per_agent_ms']:.2f} ms "
+        "(128/32 <= 3.2 needs the per-scene part >= 11.6 x the per-agent part)",
         "targets: points 1856, dense >= 20x slower, 128/32 <= 3.2",
     ]
     return "\n".join(lines)

@@ -154,18 +154,21 @@ def lane_point_features(pts: Tensor, starts: Tensor, dirs: Tensor, length: Tenso
     c1 = torch.cat([pts.expand(n, p, 2), pts.new_ones((n, p, 1))], -1)  # (N, P, 3)
     lonlat = torch.bmm(c1, w)  # (N, P, 2K)
     lon, lat = lonlat[..., :k], lonlat[..., k:]
-    over = torch.relu(lon.abs() - half[:, None])
-    d2 = lat * lat + over * over
-    d2 = d2 + torch.where(mask, 0.0, float("inf"))[:, None]
+    # d2 = lat^2 + relu(|lon| - L/2)^2, in place on fresh buffers: these (N, P, K) passes are
+    # the bulk of this function's time (no input here carries a gradient)
+    d2 = lon.abs().sub_(half[:, None]).clamp_min_(0.0)
+    d2 = d2.mul_(d2).addcmul_(lat, lat)
+    d2.masked_fill_(~mask[:, None], float("inf"))
     best, j = d2.min(-1)  # (N, P)
     dist = torch.sqrt(best.clamp(max=1e6)).clamp(max=10 * scale)
     lat_j = torch.gather(lat, -1, j[..., None])[..., 0].clamp(-10 * scale, 10 * scale)
     dir_j = torch.gather(dirs, 1, j.reshape(n, p, 1).expand(n, p, 2))
-    none = ~torch.isfinite(best)
-    if bool(none.any()):  # agents whose context has no lane point
-        lat_j = lat_j.masked_fill(none, 0.0)
-        dir_j = dir_j.masked_fill(none[..., None], 0.0)
-    near = torch.exp(-dist / scale).masked_fill(none, 0.0)
+    near = torch.exp(-dist / scale)
+    none = ~mask.any(-1)  # agents whose context has no lane point (their best is inf)
+    if bool(none.any()):
+        lat_j = lat_j.masked_fill(none[:, None], 0.0)
+        dir_j = dir_j.masked_fill(none[:, None, None], 0.0)
+        near = near.masked_fill(none[:, None], 0.0)
     return torch.cat([(dist / scale)[..., None], (lat_j / scale)[..., None], near[..., None],
                       dir_j], -1)
 
