@@ -218,6 +218,27 @@ def test_scr_counts_colliding_modes_over_k():
     assert "K=3" in res["SCR"].note and "official scorer divides by 6" in res["SCR"].note
 
 
+def test_invalid_padding_modes_never_reach_the_collision_kernel(monkeypatch):
+    # a 2-mode prediction padded to K=6: the padding modes hold zeros (every agent at the
+    # origin); they must not count as collisions nor be sent to the exact kernel
+    gt, pred = side_by_side(3.0, modes=6)
+    pred[0, 1, 1, 2:, 1] = 0.5  # mode 1 squeezes agent 1 onto agent 0
+    pred[0, 2:] = 0.0
+    mv = np.array([[True, True, False, False, False, False]])
+    import thomas_env.geometry.collision as coll
+    from thomas_env.metrics import core
+
+    seen = []
+    exact = coll._EXACT["circles"]
+    monkeypatch.setitem(coll._EXACT, "circles",
+                        lambda *a: seen.append(np.size(a[1])) or exact(*a))
+    inputs = make_inputs(gt, pred, mode_valid=mv)
+    cross, _ = core._collisions(inputs, MetricConfig())
+    np.testing.assert_array_equal(cross[0], [False, True, False, False, False, False])
+    assert sum(seen) <= 2 * T  # at most the pair-steps of the two valid modes
+    assert compute_metrics(inputs)["SCR"].value[0] == pytest.approx(1 / 2)
+
+
 def test_csmr_skips_the_colliding_mode_with_the_best_smr():
     # A and B side by side 2 m apart (no collision), C far ahead
     gt = lane_gt([0.0, 2.0, 0.0], x0=[0.0, 0.0, 40.0])

@@ -102,8 +102,10 @@ def _misses(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
 
 
 def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray, np.ndarray]:
-    """((B, Kc) bool cross collision among scored agents, (B, Kc) bool ego collision)."""
-    kc, _ = _modes(inputs, config)
+    """((B, Kc) bool cross collision among scored agents, (B, Kc) bool ego collision).
+
+    Invalid modes never collide (they are excluded before the kernel runs)."""
+    kc, mv = _modes(inputs, config)
     key = (
         "coll",
         kc,
@@ -148,12 +150,18 @@ def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray,
         pm = (scored_c[:, :, None] & scored_c[:, None, :]) | (
             ego_c[:, :, None] & scored_c[:, None, :]
         )
+        vm = valid[:, None]
+        if not mv.all():
+            # invalid (e.g. padding) modes take no part: every consumer masks them with the
+            # mode validity anyway, and a zero-filled padding mode puts every agent at the
+            # origin, which would send all of its agent pairs to the exact kernel
+            vm = vm & mv[:, :, None, None]
         bb, kk, ii, jj = colliding_pairs(
             xy,
             yaw,
             length,
             width,
-            valid[:, None],
+            vm,
             pm,
             kernel=config.collision,
             chunk_cases=config.chunk_cases,
