@@ -460,6 +460,9 @@ class ThomasParallelEnv(ParallelEnv):
             warnings.warn("render() called without a render_mode; pass render_mode= to the env",
                           stacklevel=2)
             return None
+        # the one import against the layer order (env <- viz), kept lazy: PettingZoo's render
+        # contract puts frames in the env, and thomas_env.viz.scene depends on datatypes only,
+        # so there is no cycle; matplotlib is only loaded when a frame is drawn
         from thomas_env.viz import render_frame, show_frame
 
         st = self.sim_state
