@@ -71,3 +71,17 @@ def test_joint_prediction_validation_names_field():
         JointPrediction(bad, np.array([0.5, 0.5])).validate(3, 30, predictor="p", case="c")
     with pytest.raises(PredictorError, match="snapshot has 4"):
         jp.validate(4, 30)
+
+
+def test_snapshot_shares_memory_but_is_read_only():
+    s = synthetic_scene(num_agents=5, seed=4)
+    snap = Snapshot.from_scene(s)
+    assert np.shares_memory(snap.history.x, s.trajectory.x)  # views, no copy
+    for arr in (snap.history.x, snap.history.valid, snap.agents.length, snap.lanes.centerlines,
+                snap.tracks_to_predict):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[...] = arr
+    if snap.lanes.left_bounds:
+        assert not snap.lanes.left_bounds[0].flags.writeable
+    # the scene itself stays writable and unchanged
+    assert s.trajectory.x.flags.writeable and s.agents.length.flags.writeable

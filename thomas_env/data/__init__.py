@@ -100,7 +100,8 @@ def load_scenes(
     """Load scenes from ``path`` (see the module docstring); the report is dropped.
 
     Args:
-        path: file or folder; None for the bundled default data.
+        path: file or folder; None (or ``"default"``, as on the command line) for the bundled
+            default data.
         split: ``train``, ``val`` or ``test`` (or a folder name) for INTERACTION roots.
         map: a ``.osm``/``.osm_xy`` map for every scene, instead of looking one up.
         format: ``auto``, ``interaction``, ``interaction-tracks`` or ``av2``.
@@ -138,7 +139,8 @@ def load_dataset(
         raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
     loader = _Loader(split=split, fmt=format, lenient=lenient, max_cases=max_cases,
                      track_kw={"history": history, "future": future, "stride": stride})
-    if path is None:
+    if path is None or (isinstance(path, str) and path == "default"
+                         and not Path(path).exists()):
         path = default_data_dir()
     p = Path(path)
     if not p.exists():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,16 +110,39 @@ class Snapshot:
                 timestamps_ms=ts,
             )
         return Snapshot(
-            agents=scene.agents,
-            history=hist,
-            lanes=scene.lanes,
-            tracks_to_predict=scene.tracks_to_predict,
-            interesting_agent=scene.interesting_agent,
+            agents=_readonly(scene.agents),
+            history=_readonly(hist),
+            lanes=_readonly(scene.lanes),
+            tracks_to_predict=_readonly_array(scene.tracks_to_predict),
+            interesting_agent=_readonly_array(scene.interesting_agent),
             future_steps=future_steps,
             dt=scene.dt,
             scene_id=scene.scene_id,
             step=step,
         )
+
+
+def _readonly_array(a):
+    """A read-only view of ``a`` (no copy); other values are returned as they are."""
+    if not isinstance(a, np.ndarray):
+        return a
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+def _readonly(obj):
+    """A shallow copy of the frozen dataclass ``obj`` whose arrays (and tuples of arrays) are
+    read-only views of the original ones: snapshots share the scene's memory, and a predictor
+    that wrote into them would silently change the scene (numpy raises instead)."""
+    new = copy.copy(obj)
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, np.ndarray):
+            object.__setattr__(new, f.name, _readonly_array(v))
+        elif isinstance(v, tuple) and v and all(isinstance(x, np.ndarray) for x in v):
+            object.__setattr__(new, f.name, tuple(_readonly_array(x) for x in v))
+    return new
 
 
 @dataclass(frozen=True, eq=False)

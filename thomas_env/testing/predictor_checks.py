@@ -30,6 +30,7 @@ assumed about the predictor's accuracy or its equivariance under moving the scen
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 
@@ -130,7 +131,9 @@ def check_predictor(
     if not callable(getattr(predictor, "predict", None)):
         raise PredictorError("has no predict() method", predictor=name, field="predict")
     scenes = list(default_check_scenes() if scenes is None else scenes)
-    snaps = [Snapshot.from_scene(s) for s in scenes]
+    # writable deep copies: the env and the runner hand out read-only views (a write raises
+    # there), the check lets a write happen so that it can name the array written to
+    snaps = [copy.deepcopy(Snapshot.from_scene(s)) for s in scenes]
     declared = getattr(predictor, "num_modes", None)
 
     singles: list[JointPrediction] = []
