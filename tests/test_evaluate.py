@@ -344,3 +344,25 @@ def test_benchmark_on_bundled_default_data(capsys, tmp_path):
         assert 1 <= r["cases"] <= 8
         assert all(isinstance(r[k], float) for k in KEYS)
     assert (tmp_path / "b" / "cases.jsonl").is_file()
+
+
+def test_evaluate_loads_a_checkpoint_and_names_the_row(capsys):
+    from predictors.thomas.predictor import DEFAULT_CHECKPOINT
+
+    code = main(["evaluate", "-p", "thomas-v0", "-c", str(DEFAULT_CHECKPOINT), "--max-cases", "2",
+                 "--json", "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    rows = json.loads(out)["results"]
+    assert [r["predictor"] for r in rows] == [f"thomas-v0[{DEFAULT_CHECKPOINT.name}]"]
+    assert rows[0]["cases"] == 2
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["-p", "constant-velocity-v0", "-p", "thomas-v0", "-c", "x.pt"], "write ID=PATH"),
+    (["-p", "thomas-v0", "-c", "ilvm-v0=x.pt"], "is not one of the --predictor ids"),
+    (["-p", "thomas-v0", "-c", "no-such-file.pt"], "no such file"),
+])
+def test_evaluate_checkpoint_errors_are_clear(args, message, capsys):
+    assert main(["evaluate", *args, "--max-cases", "1", "--no-progress"]) == 2
+    assert message in capsys.readouterr().err

@@ -54,6 +54,46 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None) -> tup
     return scenes, where
 
 
+def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
+    """Predictor ids, with those named in ``checkpoints`` (``PATH`` for a single id, or
+    ``ID=PATH``) replaced by instances loading that checkpoint and named ``ID[file name]``.
+
+    Raises:
+        ConfigError: ``PATH`` with several ids, an ``ID=`` that is not among ``ids``, a
+            missing file.
+    """
+    from thomas_env.predictor import make_predictor
+
+    if not checkpoints:
+        return ids
+    by_id: dict[str, str] = {}
+    for c in checkpoints:
+        pid, sep, path = c.partition("=")
+        if not sep:
+            if len(ids) != 1:
+                raise ConfigError(f"--checkpoint {c!r}: with several --predictor ids write "
+                                  "ID=PATH")
+            pid, path = ids[0], c
+        if pid not in ids:
+            raise ConfigError(f"--checkpoint {c!r}: {pid!r} is not one of the --predictor ids "
+                              f"({', '.join(ids)})")
+        if not Path(path).is_file():
+            raise ConfigError(f"--checkpoint {c!r}: no such file {path!r}")
+        by_id[pid] = path
+    out: list = []
+    for pid in ids:
+        if pid not in by_id:
+            out.append(pid)
+            continue
+        p = make_predictor(pid, checkpoint=by_id[pid])
+        try:
+            p.name = f"{pid}[{Path(by_id[pid]).name}]"
+        except AttributeError:  # a predictor with a read-only name keeps it
+            pass
+        out.append(p)
+    return out
+
+
 def _run_and_report(
     predictors: list,
     scenes: list,
@@ -140,15 +180,21 @@ def register(app: typer.Typer) -> None:
         ),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar."),
+        checkpoint: list[str] = typer.Option(
+            [], "--checkpoint", "-c",
+            help="Weights to load: PATH (with a single --predictor) or ID=PATH (repeatable); "
+                 "the row is named ID[file name].",
+        ),
     ) -> None:
         """Score predictors at the last history step of each case (marginal and joint metrics).
 
         The table shows distances in metres and rates in percent; --json and the files hold
         rates as fractions.
         """
+        preds = with_checkpoints(list(predictor), list(checkpoint))
         scenes, where = load_eval_scenes(data, split, max_cases)
         _run_and_report(
-            list(predictor), scenes, where=where, split=split, k=k, collision=collision,
+            preds, scenes, where=where, split=split, k=k, collision=collision,
             miss=miss, miss_speed=miss_speed, batch_size=batch_size, future_steps=future_steps,
             history_steps=history_steps, workers=workers, out=out, json_out=json_out,
             progress=progress,
