@@ -366,3 +366,35 @@ def test_evaluate_loads_a_checkpoint_and_names_the_row(capsys):
 def test_evaluate_checkpoint_errors_are_clear(args, message, capsys):
     assert main(["evaluate", *args, "--max-cases", "1", "--no-progress"]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_by_scenario_breakdown_matches_the_per_case_values():
+    import dataclasses
+
+    scenes = [dataclasses.replace(s, source=dataclasses.replace(
+        s.source, scenario="A" if i % 3 else "B", case_id=i)) for i, s in enumerate(make_scenes(7))]
+    res = evaluate(["constant-velocity-v0"], scenes, progress=False)
+    r = res.results[0]
+    groups = r.by_scenario()
+    assert list(groups) == ["B", "A"]  # first-seen order
+    assert groups["B"]["cases"] == 3 and groups["A"]["cases"] == 4
+    for g, row in groups.items():
+        sel = np.array([c.startswith(g + "/") for c in r.case_ids])
+        for name in ("minFDE", "SMR", "SCR"):
+            ok = r.valid[name] & sel
+            assert row[name] == pytest.approx(r.values[name][ok].mean())
+    rows = res.scenario_rows()
+    assert {(x["predictor"], x["scenario"]) for x in rows} == {
+        ("constant-velocity-v0", "A"), ("constant-velocity-v0", "B")}
+    # the case-weighted mean of the groups is the overall mean
+    total = sum(row["minFDE"] * row["cases"] for row in groups.values()) / 7
+    assert total == pytest.approx(r.mean("minFDE"))
+
+
+def test_evaluate_by_scenario_json(capsys):
+    code = main(["evaluate", "-p", "constant-velocity-v0", "--max-cases", "4", "--by-scenario",
+                 "--json", "--no-progress"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert out["by_scenario"] and sum(r["cases"] for r in out["by_scenario"]) == 4
+    assert {"scenario", "SMR", "SCR", "cSMR", "minSFDE"} <= set(out["by_scenario"][0])

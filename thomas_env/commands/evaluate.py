@@ -112,6 +112,7 @@ def _run_and_report(
     json_out: bool,
     progress: bool,
     extra: dict | None = None,
+    by_scenario: bool = False,
 ) -> None:
     import json
 
@@ -137,6 +138,8 @@ def _run_and_report(
         _err(f"wrote {kind}: {p}")
     if json_out:
         obj = result.to_dict()
+        if by_scenario:
+            obj["by_scenario"] = result.scenario_rows()
         if out is not None:
             obj["out"] = str(out)
         obj.update(extra or {})
@@ -146,6 +149,10 @@ def _run_and_report(
 
     console = Console() if sys.stdout.isatty() else Console(width=200)
     console.print(rich_table(result))
+    if by_scenario:
+        from thomas_env.evaluation.report import scenario_table
+
+        console.print(scenario_table(result))
     for note in (extra or {}).get("skipped", []):
         _err(f"skipped {note['predictor']}: {note['reason']}")
 
@@ -185,6 +192,11 @@ def register(app: typer.Typer) -> None:
             help="Weights to load: PATH (with a single --predictor) or ID=PATH (repeatable); "
                  "the row is named ID[file name].",
         ),
+        by_scenario: bool = typer.Option(
+            False, "--by-scenario",
+            help="Also break the metrics down by scenario (the case id before '/': an "
+                 "INTERACTION location, a generated scenario id); --json adds 'by_scenario'.",
+        ),
     ) -> None:
         """Score predictors at the last history step of each case (marginal and joint metrics).
 
@@ -197,7 +209,7 @@ def register(app: typer.Typer) -> None:
             preds, scenes, where=where, split=split, k=k, collision=collision,
             miss=miss, miss_speed=miss_speed, batch_size=batch_size, future_steps=future_steps,
             history_steps=history_steps, workers=workers, out=out, json_out=json_out,
-            progress=progress,
+            progress=progress, by_scenario=by_scenario,
         )
 
     @app.command("benchmark")

@@ -115,3 +115,22 @@ def rich_table(result: EvaluationResult):
     for cells in table_rows(result):
         t.add_row(*(escape(c) for c in cells))
     return t
+
+
+def scenario_table(result: EvaluationResult):
+    """A :class:`rich.table.Table` with one row per (predictor, scenario): the joint metrics
+    and the marginal MR per scenario (rates in percent)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    cols = ["MR", "minSFDE", "SMR", "SCR", "cSMR"]
+    t = Table(title="By scenario", caption=escape(_caption(result)))
+    t.add_column("predictor", style="bold", no_wrap=True)
+    t.add_column("scenario", no_wrap=True)
+    t.add_column("cases", justify="right")
+    for n in cols:
+        t.add_column(escape(f"{n} [{_UNIT[n]}]"), justify="right")
+    for row in result.scenario_rows():
+        t.add_row(*(escape(c) for c in [row["predictor"], row["scenario"], str(row["cases"])]
+                    + [_cell(n, row.get(n)) for n in cols]))
+    return t

@@ -32,6 +32,11 @@ def _num(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def scenario_of(case_id: str) -> str:
+    """``"DR_USA_Roundabout_FT/12"`` -> ``"DR_USA_Roundabout_FT"`` (the whole id without ``/``)."""
+    return str(case_id).split("/", 1)[0]
+
+
 @dataclass(frozen=True, eq=False)
 class PredictorResult:
     """One predictor scored on B cases.
@@ -86,6 +91,21 @@ class PredictorResult:
         """metric name -> mean over valid cases, as :func:`thomas_env.metrics.aggregate`."""
         return {name: self.mean(name) for name in self.values}
 
+    def by_scenario(self) -> dict[str, dict[str, float]]:
+        """Scenario (the part of the case id before ``/``: an INTERACTION location, a generated
+        scenario id) -> ``{"cases": n, metric: mean over that scenario's valid cases}``, in
+        first-seen order."""
+        groups = np.array([scenario_of(c) for c in self.case_ids], dtype=object)
+        out: dict[str, dict[str, float]] = {}
+        for g in dict.fromkeys(groups.tolist()):
+            sel = groups == g
+            row: dict[str, float] = {"cases": int(sel.sum())}
+            for name, vals in self.values.items():
+                ok = self.valid[name] & sel
+                row[name] = float(vals[ok].mean()) if ok.any() else float("nan")
+            out[str(g)] = row
+        return out
+
 
 @dataclass(frozen=True, eq=False)
 class EvaluationResult:
@@ -132,6 +152,17 @@ class EvaluationResult:
                 }
             )
             out.append(row)
+        return out
+
+    def scenario_rows(self) -> list[dict]:
+        """One dict per (predictor, scenario), the ``by_scenario`` entries of
+        ``thomas-env evaluate --by-scenario --json`` (fractions)."""
+        out = []
+        for r in self.results:
+            for g, vals in r.by_scenario().items():
+                row: dict = {"predictor": r.predictor, "scenario": g, "cases": vals["cases"]}
+                row.update({k: _num(v) for k, v in vals.items() if k != "cases"})
+                out.append(row)
         return out
 
     def to_dict(self) -> dict:
