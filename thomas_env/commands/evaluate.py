@@ -192,6 +192,11 @@ def register(app: typer.Typer) -> None:
             help="Weights to load: PATH (with a single --predictor) or ID=PATH (repeatable); "
                  "the row is named ID[file name].",
         ),
+        shuffle_modes: bool = typer.Option(
+            False, "--shuffle-modes",
+            help="Also score each predictor with every agent's modes permuted independently "
+                 "(row ID[modes shuffled]): what the joint pairing of the modes buys.",
+        ),
         by_scenario: bool = typer.Option(
             False, "--by-scenario",
             help="Also break the metrics down by scenario (the case id before '/': an "
@@ -204,6 +209,12 @@ def register(app: typer.Typer) -> None:
         rates as fractions.
         """
         preds = with_checkpoints(list(predictor), list(checkpoint))
+        if shuffle_modes:
+            from thomas_env.evaluation.diagnostics import ShuffledModes
+            from thomas_env.predictor import make_predictor
+
+            loaded = [make_predictor(p) if isinstance(p, str) else p for p in preds]
+            preds = [x for p in loaded for x in (p, ShuffledModes(p))]
         scenes, where = load_eval_scenes(data, split, max_cases)
         _run_and_report(
             preds, scenes, where=where, split=split, k=k, collision=collision,

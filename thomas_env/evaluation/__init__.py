@@ -8,7 +8,8 @@
     result.write("out/")              # results.md / .csv / .json and cases.jsonl
 """
 
-from thomas_env.evaluation.report import rich_table, to_csv, to_markdown
+from thomas_env.evaluation.diagnostics import ShuffledModes
+from thomas_env.evaluation.report import rich_table, scenario_table, to_csv, to_markdown
 from thomas_env.evaluation.results import (
     JOINT,
     MARGINAL,
@@ -34,9 +35,11 @@ __all__ = [
     "EvaluationConfig",
     "EvaluationResult",
     "PredictorResult",
+    "ShuffledModes",
     "evaluate",
     "predict_scenes",
     "rich_table",
+    "scenario_table",
     "score_chunk",
     "to_csv",
     "to_markdown",

@@ -1,0 +1,77 @@
+"""The mode-shuffle diagnostic (:class:`thomas_env.evaluation.diagnostics.ShuffledModes`)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from thomas_env.cli import main
+from thomas_env.datatypes import JointPrediction, Snapshot
+from thomas_env.evaluation import evaluate
+from thomas_env.evaluation.diagnostics import ShuffledModes
+from thomas_env.predictor import Predictor
+from thomas_env.testing import synthetic_scene
+
+L = 6
+
+
+class Coordinated(Predictor):
+    """Mode l shifts every agent by the same offset l * 3 m sideways: only mode 0 is right for
+    all agents at once, so SMR is 0 and any shuffle that breaks the pairing raises it."""
+
+    name = "coordinated"
+    num_modes = L
+
+    def __init__(self, scenes):
+        self.futures = {s.scene_id: s.trajectory.xy[:, s.current_step + 1:
+                                                       s.current_step + 31] for s in scenes}
+
+    def predict(self, snap: Snapshot) -> JointPrediction:
+        fut = self.futures[snap.scene_id]
+        off = np.zeros((L, 1, 1, 2))
+        off[:, 0, 0, 1] = 3.0 * np.arange(L)
+        return JointPrediction(trajectories=fut[None] + off,
+                               probabilities=np.full(L, 1.0 / L))
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [synthetic_scene(num_agents=5, seed=i, late_entry=False) for i in range(6)]
+
+
+def test_shuffle_keeps_marginals_and_breaks_pairing(scenes):
+    pred = Coordinated(scenes)
+    res = evaluate([pred, ShuffledModes(pred, seed=0)], scenes, progress=False)
+    a, b = res.results
+    assert b.predictor == "coordinated[modes shuffled]"
+    for name in ("minADE", "minFDE", "MR"):  # each agent keeps its set of modes
+        assert b.mean(name) == pytest.approx(a.mean(name), abs=1e-12)
+    assert a.mean("SMR") == 0.0
+    assert b.mean("SMR") > 0.3  # 5 agents rarely all draw mode 0 in the same slot
+
+
+def test_shuffle_is_a_per_agent_permutation_and_deterministic(scenes):
+    pred = Coordinated(scenes)
+    snap = Snapshot.from_scene(scenes[0])
+    orig = pred.predict(snap)
+    one = ShuffledModes(pred, seed=3).predict(snap)
+    batch = ShuffledModes(pred, seed=3).predict_batch([Snapshot.from_scene(s) for s in scenes])
+    np.testing.assert_array_equal(one.trajectories, batch[0].trajectories)  # batching-free
+    for a in range(snap.num_agents):
+        got = sorted(one.trajectories[:, a, 0, 1].tolist())
+        assert got == pytest.approx(sorted(orig.trajectories[:, a, 0, 1].tolist()))
+    other = ShuffledModes(pred, seed=4).predict(snap)
+    assert not np.array_equal(one.trajectories, other.trajectories)
+
+
+def test_evaluate_shuffle_modes_adds_a_row_per_predictor(capsys):
+    code = main(["evaluate", "-p", "kinematic-ctra-v0", "--shuffle-modes", "--max-cases", "3",
+                 "--json", "--no-progress"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    rows = {r["predictor"]: r for r in out["results"]}
+    assert set(rows) == {"kinematic-ctra-v0", "kinematic-ctra-v0[modes shuffled]"}
+    assert rows["kinematic-ctra-v0[modes shuffled]"]["minFDE"] == pytest.approx(
+        rows["kinematic-ctra-v0"]["minFDE"])
