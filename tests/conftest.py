@@ -40,3 +40,13 @@ def scene():
     from thomas_env.testing.synthetic import synthetic_scene
 
     return synthetic_scene(num_agents=8, seed=0)
+
+
+@pytest.fixture(params=["synthetic", "bundled"])
+def kind(request):
+    """Env tests run on synthetic scenes and on the bundled default data (skipped if absent)."""
+    if request.param == "bundled":
+        from envkit import bundled_or_skip
+
+        bundled_or_skip()
+    return request.param

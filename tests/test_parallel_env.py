@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
+from envkit import bundled_or_skip, synthetic  # tests/envkit.py
 from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test
 
@@ -14,28 +15,6 @@ from thomas_env.datatypes import JointPrediction, Scene
 from thomas_env.errors import EnvError, PredictorError
 from thomas_env.predictor import Predictor, make_predictor
 from thomas_env.testing.synthetic import synthetic_scene
-
-
-def synthetic(n=3, **kw):
-    kw.setdefault("num_agents", 10)
-    return [synthetic_scene(seed=s, with_pedestrian=True, **kw) for s in range(n)]
-
-
-def bundled_or_skip():
-    from thomas_env.data import load_scenes
-    from thomas_env.errors import DataError
-
-    try:
-        return load_scenes(None, split="val")
-    except DataError as e:
-        pytest.skip(f"bundled default data not available: {e}")
-
-
-@pytest.fixture(params=["synthetic", "bundled"])
-def kind(request):
-    if request.param == "bundled":
-        bundled_or_skip()
-    return request.param
 
 
 def make(kind, **cfg):

@@ -4,36 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from envkit import synthetic  # tests/envkit.py
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
 import thomas_env
 from thomas_env.env.wrappers import SingleAgentEnv, slot_parallel_env
-from thomas_env.testing.synthetic import synthetic_scene
 
 GYM_ID = "thomas_env/SingleAgent-v0"
-
-
-def synthetic(n=3, **kw):
-    kw.setdefault("num_agents", 10)
-    return [synthetic_scene(seed=s, with_pedestrian=True, **kw) for s in range(n)]
-
-
-def bundled_or_skip():
-    from thomas_env.data import load_scenes
-    from thomas_env.errors import DataError
-
-    try:
-        return load_scenes(None, split="val")
-    except DataError as e:
-        pytest.skip(f"bundled default data not available: {e}")
-
-
-@pytest.fixture(params=["synthetic", "bundled"])
-def kind(request):
-    if request.param == "bundled":
-        bundled_or_skip()
-    return request.param
 
 
 def single(kind, **cfg):
