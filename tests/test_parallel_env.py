@@ -7,13 +7,13 @@ import warnings
 import numpy as np
 import pytest
 from envkit import bundled_or_skip, synthetic  # tests/envkit.py
-from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test
 
 import thomas_env
 from thomas_env.datatypes import JointPrediction, Scene
 from thomas_env.errors import EnvError, PredictorError
 from thomas_env.predictor import Predictor, make_predictor
+from thomas_env.testing import check_determinism, check_env
 from thomas_env.testing.synthetic import synthetic_scene
 
 
@@ -78,30 +78,39 @@ def test_seed_one_step(kind):
 def test_determinism_over_100_steps(kind):
     """Same seed, same random actions: identical observations, rewards, terminations and infos
     (JointPrediction and metrics included) for 100 steps, across episode resets."""
-    envs = [make(kind), make(kind)]
-    obs = [e.reset(seed=42) for e in envs]
-    assert data_equivalence(obs[0], obs[1], exact=True)
-    rng = np.random.default_rng(3)
-    steps = 0
-    resets = 0
-    while steps < 100:
-        if not envs[0].agents:
-            resets += 1
-            a = envs[0].reset()
-            b = envs[1].reset()
-            assert data_equivalence(a, b, exact=True)
-            continue
-        assert envs[0].agents == envs[1].agents
-        sp = envs[0].action_space(envs[0].agents[0])
-        acts = {a: rng.uniform(sp.low, sp.high).astype(np.float32) for a in envs[0].agents}
-        out0, out1 = envs[0].step(acts), envs[1].step(dict(acts))
-        for x, y in zip(out0, out1, strict=True):
-            assert data_equivalence(x, y, exact=True)
-        info = next(iter(out0[4].values()), None)
-        if info is not None and info["prediction"] is not None:
-            assert isinstance(info["prediction"], JointPrediction)
-        steps += 1
-    assert steps == 100
+    check_determinism(lambda: make(kind), steps=100)
+    env = make(kind)
+    env.reset(seed=42)
+    out = env.step({a: env.action_space(a).sample() for a in env.agents})
+    info = next(iter(out[4].values()), None)
+    if info is not None and info["prediction"] is not None:
+        assert isinstance(info["prediction"], JointPrediction)
+
+
+class UnseededNoise(Predictor):
+    """Constant velocity plus noise from the global numpy generator: not reproducible."""
+
+    name = "unseeded-noise"
+    num_modes = 1
+
+    def __init__(self):
+        self.cv = make_predictor("constant-velocity-v0")
+
+    def predict(self, snap):
+        p = self.cv.predict(snap)
+        noise = np.random.normal(0.0, 0.5, np.shape(p.trajectories))  # noqa: NPY002
+        return JointPrediction(trajectories=p.trajectories + noise,
+                               probabilities=p.probabilities)
+
+
+def test_check_env_passes_and_catches_an_unseeded_predictor():
+    rep = check_env(scenes=synthetic(2), num_cycles=20, steps=30)
+    assert {k: v for k, v in rep.items() if k != "resets"} == {
+        "parallel_api_test": "passed", "api_test": "passed", "render_test": "passed",
+        "determinism": "passed"}
+    with pytest.raises(EnvError, match="determinism: .* differ"):
+        check_env(scenes=synthetic(2), predictor=UnseededNoise(), num_cycles=5, steps=30,
+                  render=False)
 
 
 def test_prediction_in_infos_for_every_live_agent_every_step(kind):
