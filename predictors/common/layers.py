@@ -41,6 +41,15 @@ def masked_softmax(scores: Tensor, mask: Tensor | None) -> Tensor:
     return torch.nan_to_num(w, nan=0.0)
 
 
+def project_kv(kv: nn.Linear, heads: int, ctx: Tensor) -> tuple[Tensor, Tensor]:
+    """Keys and values (N, H, K, d/H) of contexts ``ctx`` (N, K, d_ctx) through the joint
+    key/value projection ``kv`` (d_ctx -> 2 d)."""
+    n, k, _ = ctx.shape
+    dh = kv.out_features // (2 * heads)
+    out = kv(ctx).view(n, k, 2, heads, dh).permute(2, 0, 3, 1, 4)
+    return out[0], out[1]
+
+
 class CrossAttention(nn.Module):
     """Multi-head attention of ``Q`` queries per item to ``K`` context vectors per item.
 
@@ -63,10 +72,7 @@ class CrossAttention(nn.Module):
 
     def project_context(self, ctx: Tensor) -> tuple[Tensor, Tensor]:
         """(N, K, d_ctx) -> keys, values (N, H, K, d/H): reusable across query sets."""
-        n, k, _ = ctx.shape
-        dh = self.kv.out_features // (2 * self.heads)
-        kv = self.kv(ctx).view(n, k, 2, self.heads, dh).permute(2, 0, 3, 1, 4)
-        return kv[0], kv[1]
+        return project_kv(self.kv, self.heads, ctx)
 
     def forward(self, x: Tensor, ctx: Tensor | tuple[Tensor, Tensor],
                 mask: Tensor | None = None) -> Tensor:
@@ -108,11 +114,8 @@ class PointAttention(nn.Module):
         self.norm = nn.LayerNorm(dim)
 
     def project_context(self, ctx: Tensor) -> tuple[Tensor, Tensor]:
-        """(N, K, d_ctx) -> keys, values (N, H, K, d/H)."""
-        n, k, _ = ctx.shape
-        dh = self.kv.out_features // (2 * self.heads)
-        kv = self.kv(ctx).view(n, k, 2, self.heads, dh).permute(2, 0, 3, 1, 4)
-        return kv[0], kv[1]
+        """(N, K, d_ctx) -> keys, values (N, H, K, d/H): reusable across query sets."""
+        return project_kv(self.kv, self.heads, ctx)
 
     def forward(self, x: Tensor, ctx: Tensor | tuple[Tensor, Tensor],
                 mask: Tensor | None = None) -> Tensor:

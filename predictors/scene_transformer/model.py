@@ -36,7 +36,7 @@ from predictors.ablations.endpoint import (
 from predictors.common.adapter import SceneOutput
 from predictors.common.encoder import EncoderConfig, SceneEncoder
 from predictors.common.features import HISTORY_CHANNELS, Batch, FeatureConfig
-from predictors.common.layers import MLP, masked_softmax, relative_pose
+from predictors.common.layers import MLP, RelativeSelfAttention, masked_softmax, relative_pose
 from predictors.common.trajectory import TrajectoryMLP, trajectory_loss
 from thomas_env.errors import ConfigError
 
@@ -81,25 +81,18 @@ class SceneTransformerConfig:
                               f"{self.heads}")
 
 
-class FutureSelfAttention(nn.Module):
+class FutureSelfAttention(RelativeSelfAttention):
     """Agent self-attention inside each future, with relative-pose keys/values.
+
+    The layers (and their parameter names) are the encoder's
+    :class:`~predictors.common.layers.RelativeSelfAttention`; only the forward pass differs,
+    running over a futures axis.
 
     ``x``: (B, F, A, d) per-future agent features; ``rel``: (B, A, A, d) encoded relative poses
     (the same in every future); ``mask``: (B, A) real agents. Agent i of future f attends to
     the agents j of future f only. Residual + LayerNorm, then a residual feed-forward block
     with LayerNorm (as the encoder's Agents2Agents).
     """
-
-    def __init__(self, dim: int, heads: int) -> None:
-        super().__init__()
-        self.heads = heads
-        self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
-        self.kv_rel = nn.Linear(dim, 2 * dim, bias=False)
-        self.o = nn.Linear(dim, dim)
-        self.norm = nn.LayerNorm(dim)
-        self.ffn = MLP(dim, 2 * dim, dim)
-        self.norm2 = nn.LayerNorm(dim)
 
     def forward(self, x: Tensor, rel: Tensor, mask: Tensor) -> Tensor:
         b, f, a, d = x.shape
