@@ -139,8 +139,7 @@ def load_dataset(
         raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
     loader = _Loader(split=split, fmt=format, lenient=lenient, max_cases=max_cases,
                      track_kw={"history": history, "future": future, "stride": stride})
-    if path is None or (isinstance(path, str) and path == "default"
-                         and not Path(path).exists()):
+    if path is None or path == "default":
         path = default_data_dir()
     p = Path(path)
     if not p.exists():

@@ -80,11 +80,12 @@ class PredictorResult:
         """Mean inference time per scene [ms]."""
         return float(np.mean(self.ms_per_case)) if len(self.ms_per_case) else float("nan")
 
-    def mean(self, name: str) -> float:
-        """Average of metric ``name`` over its valid cases (NaN if none or not computed)."""
+    def mean(self, name: str, cases: np.ndarray | None = None) -> float:
+        """Average of metric ``name`` over its valid cases (NaN if none or not computed);
+        ``cases`` (B,) bool restricts it to those cases."""
         if name not in self.values:
             return float("nan")
-        ok = self.valid[name]
+        ok = self.valid[name] if cases is None else self.valid[name] & cases
         return float(self.values[name][ok].mean()) if ok.any() else float("nan")
 
     def summary(self) -> dict[str, float]:
@@ -99,11 +100,8 @@ class PredictorResult:
         out: dict[str, dict[str, float]] = {}
         for g in dict.fromkeys(groups.tolist()):
             sel = groups == g
-            row: dict[str, float] = {"cases": int(sel.sum())}
-            for name, vals in self.values.items():
-                ok = self.valid[name] & sel
-                row[name] = float(vals[ok].mean()) if ok.any() else float("nan")
-            out[str(g)] = row
+            out[str(g)] = {"cases": int(sel.sum()),
+                           **{name: self.mean(name, sel) for name in self.values}}
         return out
 
 

@@ -125,8 +125,9 @@ def check_env(*, num_cycles: int = 100, steps: int = 100, seed: int = 42, render
     if render:
         run("render_test", lambda: render_test(
             lambda render_mode=None: thomas_env.env(render_mode=render_mode, **cfg)))
-    resets = []
-    run("determinism", lambda: resets.append(
-        check_determinism(lambda: thomas_env.parallel_env(**cfg), steps=steps, seed=seed)))
-    report["resets"] = resets[0]
+    def determinism() -> None:
+        report["resets"] = check_determinism(lambda: thomas_env.parallel_env(**cfg),
+                                             steps=steps, seed=seed)
+
+    run("determinism", determinism)
     return report
