@@ -37,6 +37,7 @@ from predictors.common.adapter import OVERSIZE_RULES, SceneOutput, ScenePredicto
 from predictors.common.checkpoint import load_into, read_checkpoint
 from predictors.common.encoder import from_agent_frame
 from predictors.common.features import Batch, SceneFeatures, collate
+from predictors.common.trajectory import trajectory_loss
 from thomas_env.errors import CheckpointError, ConfigError
 from thomas_env.predictor import Predictor
 
@@ -114,6 +115,24 @@ def masked_mean_agents(x: Tensor, mask: Tensor) -> Tensor:
 
 
 # ---------------------------------------------------------------------------- outputs
+
+
+def finish_endpoint_loss(model, enc, batch: Batch, sel: Tensor, gt: Tensor, disp: Tensor,
+                         l_reg: Tensor, l_score: Tensor, reg_key: str) -> tuple[Tensor, dict]:
+    """The part of an endpoint-regression model's loss after the endpoint terms: the
+    trajectory MLP's loss on the logged endpoints ``gt`` (n, 2) of agents ``sel``, the
+    weighted sum ``l_reg + score_weight l_score + trajectory_weight l_traj`` (weights from
+    ``model.cfg``) and the logs (``reg_key`` names ``l_reg``; ``mfde`` from ``disp`` (n, K)).
+    """
+    cfg = model.cfg
+    traj = model.trajectory(enc.agent[sel], batch.hist[sel], batch.speed[sel], gt)
+    l_traj = trajectory_loss(traj, batch.fut[sel], batch.fut_valid[sel])
+    loss = l_reg + cfg.score_weight * l_score + cfg.trajectory_weight * l_traj
+    with torch.no_grad():
+        mfde = disp.min(1).values.mean()
+    return loss, {"loss": float(loss.detach()), reg_key: float(l_reg.detach()),
+                  "score": float(l_score.detach()), "traj": float(l_traj.detach()),
+                  "mfde": float(mfde)}
 
 
 def scene_outputs(batch: Batch, trajectories: Tensor, probabilities: Tensor | Sequence,

@@ -28,6 +28,7 @@ from torch import Tensor, nn
 from predictors.ablations.endpoint import (
     cv_endpoint,
     empty_outputs,
+    finish_endpoint_loss,
     masked_mean_agents,
     per_mode_displacement,
     scene_mean,
@@ -37,7 +38,7 @@ from predictors.common.adapter import SceneOutput
 from predictors.common.encoder import EncoderConfig, SceneEncoder
 from predictors.common.features import HISTORY_CHANNELS, Batch, FeatureConfig
 from predictors.common.layers import MLP, RelativeSelfAttention, masked_softmax, relative_pose
-from predictors.common.trajectory import TrajectoryMLP, trajectory_loss
+from predictors.common.trajectory import TrajectoryMLP
 from thomas_env.errors import ConfigError
 
 
@@ -168,7 +169,6 @@ class SceneTransformerModel(nn.Module):
 
     def loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
         """Joint winner-takes-all objective (agents with ``loss_mask``); returns (loss, logs)."""
-        cfg = self.cfg
         enc = self.encoder(batch)
         sel = torch.nonzero(batch.loss_mask, as_tuple=False)[:, 0]
         if sel.numel() == 0:
@@ -180,13 +180,7 @@ class SceneTransformerModel(nn.Module):
         best = per_mode.detach().argmin(1)
         l_reg = per_mode.min(1).values[has].mean()
         l_score = F.cross_entropy(logits[has], best[has])
-        traj = self.trajectory(enc.agent[sel], batch.hist[sel], batch.speed[sel], gt)
-        l_traj = trajectory_loss(traj, batch.fut[sel], batch.fut_valid[sel])
-        loss = l_reg + cfg.score_weight * l_score + cfg.trajectory_weight * l_traj
-        with torch.no_grad():
-            mfde = disp.min(1).values.mean()
-        return loss, {"loss": float(loss.detach()), "sfde": float(l_reg.detach()), "score": float(l_score.detach()),
-                      "traj": float(l_traj.detach()), "mfde": float(mfde)}
+        return finish_endpoint_loss(self, enc, batch, sel, gt, disp, l_reg, l_score, "sfde")
 
     @torch.no_grad()
     def infer(self, batch: Batch) -> list[SceneOutput]:
