@@ -92,9 +92,14 @@ def test_seeded_training_is_reproducible_and_resumable(tmp_path, scenes):
         train(scenes, epochs=3, resume=small, **kw)
 
 
-def test_resume_with_another_config_names_the_key():
+def test_resume_with_another_config_names_the_key(tmp_path, scenes):
     with pytest.raises(CheckpointError, match=r"config 'decoder.hidden' is 16 .* 32"):
         _same_config(TINY.to_dict(), TINY.replace(decoder={"hidden": 32}).to_dict(), "ck.pt")
+    kw = {"batch_size": 2, "threads": 1, "progress": False, "log": _quiet}
+    train(scenes[:1], epochs=1, out=tmp_path / "a.pt", config=TINY, **kw)
+    with pytest.raises(CheckpointError, match=r"config 'decoder.hidden' is 16 .* 32"):
+        train(scenes[:1], epochs=2, resume=tmp_path / "a.pt",
+              config=TINY.replace(decoder={"hidden": 32}), **kw)
 
 
 def test_learning_rate_halves_at_the_paper_epochs():

@@ -10,16 +10,15 @@ training scene, random reference agent), validation metrics per epoch with
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
 import torch
 
+from predictors.ablations.training import strip_checkpoint as strip_baseline_checkpoint
+from predictors.ablations.training import train_baseline
 from predictors.common.checkpoint import read_checkpoint
-from predictors.common.features import training_features
-from predictors.common.training import TrainConfig, fit
+from predictors.common.training import _same_config
 from predictors.thomas.config import ThomasConfig
 from predictors.thomas.model import ARCH, VERSION, ThomasModel
 from predictors.thomas.predictor import ThomasPredictor
@@ -74,56 +73,20 @@ def train(
         Summary: ``predictor``, ``epochs``, ``minutes``, ``checkpoint``, ``parameters``,
         ``history`` (per-epoch losses and ``val_*`` metrics), ``final`` (last epoch's record).
     """
-    t0 = time.perf_counter()
-    if resume is not None and config is None:
+    if resume is not None and config is not None:
+        # the shared loop resumes with the checkpoint's config: a config given here must be it
         ck = read_checkpoint(resume, arch=ARCH, version=VERSION)
-        config = ThomasConfig.from_dict(ck["config"])
-    cfg = config or ThomasConfig()
-    model = build_model(cfg, seed)
-    tc = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                     max_agents=max_agents, threads=threads, val_max_scenes=val_max_scenes)
+        _same_config(ck.get("config", {}), config.to_dict(), str(resume))
 
-    def make_features(scene: Scene, rng: np.random.Generator):
-        return training_features(scene, cfg.features, rng, max_agents=tc.max_agents)
-
-    result = fit(
-        model,
-        train_scenes,
-        make_features=make_features,
-        arch=ARCH,
-        version=VERSION,
-        model_config=cfg.to_dict(),
-        config=tc,
-        val_scenes=val_scenes,
-        predictor_factory=lambda m: ThomasPredictor(model=m),
-        out=out,
-        resume=resume,
-        meta={**(meta or {}), "predictor": "thomas-v0", "train_scenes": len(train_scenes)},
-        progress=progress,
-        log=log,
-    )
-    return {
-        "predictor": "thomas-v0",
-        "epochs": result.epochs,
-        "minutes": (time.perf_counter() - t0) / 60.0,
-        "checkpoint": result.checkpoint,
-        "parameters": int(sum(p.numel() for p in model.parameters())),
-        "train_scenes": len(train_scenes),
-        "val_scenes": len(val_scenes or []),
-        "history": result.history,
-        "final": result.history[-1] if result.history else {},
-    }
+    return train_baseline(
+        "thomas-v0", train_scenes, model_cls=ThomasModel, config_cls=ThomasConfig,
+        config=config or ThomasConfig(), predictor_factory=lambda m: ThomasPredictor(model=m),
+        val_scenes=val_scenes, epochs=epochs, out=out, resume=resume, seed=seed,
+        batch_size=batch_size, threads=threads, lr=lr, max_agents=max_agents, progress=progress,
+        meta=meta, log=log, val_max_scenes=val_max_scenes)
 
 
 def strip_checkpoint(src: str | Path, dst: str | Path) -> Path:
     """Copy of checkpoint ``src`` without its optimizer state (the shipped, inference-only
     form; a few MB)."""
-    from predictors.common.checkpoint import save_checkpoint
-
-    ck = read_checkpoint(src, arch=ARCH, version=VERSION)
-    meta = dict(ck.get("meta", {}))
-    ts = ck.get("train_state") or {}
-    if "history" in ts:
-        meta["history"] = ts["history"]
-    return save_checkpoint(dst, arch=ARCH, version=VERSION, config=ck["config"],
-                           state_dict=ck["state_dict"], meta=meta)
+    return strip_baseline_checkpoint(src, dst, arch=ARCH, version=VERSION)
