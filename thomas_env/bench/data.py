@@ -112,43 +112,20 @@ def make_map(path: Path, *, target_bytes: int = 130_000, points: int = 12):
     """Write a curved multi-lane lanelet2 map of about ``target_bytes`` with :func:`write_osm`."""
     from thomas_env.data.osm import write_osm
     from thomas_env.datatypes import LaneGraph
-    from thomas_env.geometry.frames import resample_polyline
+    from thomas_env.testing.synthetic import lane_grid
 
     def graph(num_lanes: int, segments: int) -> LaneGraph:
         seg_len, width = 40.0, 3.5
-        ids, cls, lefts, rights, lids, rids, succ, left_n = [], [], [], [], [], [], [], []
-        idx = {}
-        for lane in range(num_lanes):
-            for s in range(segments):
-                u = np.linspace(s * seg_len, (s + 1) * seg_len, points)
-                base = np.stack([u, 20.0 * np.sin(u / 80.0)], -1)
-                tang = np.stack([np.ones_like(u), 0.25 * np.cos(u / 80.0)], -1)
-                nrm = np.stack([-tang[:, 1], tang[:, 0]], -1) / np.hypot(*tang.T)[:, None]
-                right = base + nrm * (lane * width)
-                left = base + nrm * ((lane + 1) * width)
-                idx[(lane, s)] = len(ids)
-                ids.append(100_000 + 1000 * lane + s)
-                cls.append(resample_polyline(0.5 * (left + right), 10))
-                lefts.append(left)
-                rights.append(right)
-                lids.append(200_000 + 1000 * (lane + 1) + s)
-                rids.append(200_000 + 1000 * lane + s)
-        for lane in range(num_lanes):
-            for s in range(segments):
-                if s + 1 < segments:
-                    succ.append((idx[(lane, s)], idx[(lane, s + 1)]))
-                if lane + 1 < num_lanes:
-                    left_n.append((idx[(lane, s)], idx[(lane + 1, s)]))
-        e = lambda p: np.asarray(p, dtype=np.int64).reshape(-1, 2)  # noqa: E731
-        ln = e(left_n)
-        return LaneGraph(
-            ids=np.asarray(ids, dtype=np.int64), centerlines=np.stack(cls),
-            left_bounds=tuple(lefts), right_bounds=tuple(rights),
-            left_bound_ids=np.asarray(lids, dtype=np.int64),
-            right_bound_ids=np.asarray(rids, dtype=np.int64),
-            subtypes=np.asarray(["road"] * len(ids)), successors=e(succ),
-            left_neighbours=ln, right_neighbours=ln[:, ::-1].copy(),
-        )
+
+        def bounds(lane: int, s: int):  # a sinusoidal road, lanes offset along its normal
+            u = np.linspace(s * seg_len, (s + 1) * seg_len, points)
+            base = np.stack([u, 20.0 * np.sin(u / 80.0)], -1)
+            tang = np.stack([np.ones_like(u), 0.25 * np.cos(u / 80.0)], -1)
+            nrm = np.stack([-tang[:, 1], tang[:, 0]], -1) / np.hypot(*tang.T)[:, None]
+            return base + nrm * ((lane + 1) * width), base + nrm * (lane * width)
+
+        return lane_grid(num_lanes, segments, bounds, lanelet_ids=(100_000, 1000),
+                         bound_ids=(200_000, 1000), subtype="road")
 
     lanes, segments = 4, 4
     while True:

@@ -8,13 +8,14 @@
 
 from thomas_env.testing.env_checks import check_determinism, check_env
 from thomas_env.testing.predictor_checks import check_predictor, default_check_scenes
-from thomas_env.testing.synthetic import straight_lanes, synthetic_scene
+from thomas_env.testing.synthetic import lane_grid, straight_lanes, synthetic_scene
 
 __all__ = [
     "check_determinism",
     "check_env",
     "check_predictor",
     "default_check_scenes",
+    "lane_grid",
     "straight_lanes",
     "synthetic_scene",
 ]

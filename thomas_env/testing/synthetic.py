@@ -13,6 +13,60 @@ from thomas_env.datatypes import Agents, LaneGraph, Scene, Source, Trajectory
 from thomas_env.geometry.frames import resample_polyline
 
 
+def lane_grid(num_lanes: int, segments: int, bounds, *, lanelet_ids: tuple[int, int],
+              bound_ids: tuple[int, int], subtype: str) -> LaneGraph:
+    """``num_lanes`` side-by-side lanes, each cut into ``segments`` consecutive lanelets.
+
+    Args:
+        num_lanes, segments: lanes (right to left) and lanelets per lane.
+        bounds: ``bounds(lane, s) -> (left, right)`` bound polylines (n, 2) [m] of lanelet
+            ``s`` of lane ``lane``; lane ``i + 1``'s right bound is lane ``i``'s left one.
+        lanelet_ids: ``(base, stride)``: lanelet ids ``base + stride * lane + s``.
+        bound_ids: ``(base, stride)``: bound ids ``base + stride * line + s``, with line ``i``
+            the right bound of lane ``i`` (and left bound of lane ``i - 1``).
+        subtype: lanelet subtype of every lanelet.
+
+    Lanelet ``s`` is followed by lanelet ``s + 1`` of its lane, and lane ``i + 1`` is the left
+    neighbour of lane ``i``; centerlines have 10 points.
+    """
+    ids, cls, lefts, rights, lids, rids = [], [], [], [], [], []
+    succ, left_n = [], []
+    idx = {}
+    for lane in range(num_lanes):
+        for s in range(segments):
+            left, right = bounds(lane, s)
+            idx[(lane, s)] = len(ids)
+            ids.append(lanelet_ids[0] + lanelet_ids[1] * lane + s)
+            cls.append(resample_polyline(0.5 * (left + right), 10))
+            lefts.append(left)
+            rights.append(right)
+            lids.append(bound_ids[0] + bound_ids[1] * (lane + 1) + s)
+            rids.append(bound_ids[0] + bound_ids[1] * lane + s)
+    for lane in range(num_lanes):
+        for s in range(segments):
+            if s + 1 < segments:
+                succ.append((idx[(lane, s)], idx[(lane, s + 1)]))
+            if lane + 1 < num_lanes:
+                left_n.append((idx[(lane, s)], idx[(lane + 1, s)]))
+
+    def e(x):
+        return np.asarray(x, dtype=np.int64).reshape(-1, 2)
+
+    ln = e(left_n)
+    return LaneGraph(
+        ids=np.asarray(ids, dtype=np.int64),
+        centerlines=np.stack(cls),
+        left_bounds=tuple(lefts),
+        right_bounds=tuple(rights),
+        left_bound_ids=np.asarray(lids, dtype=np.int64),
+        right_bound_ids=np.asarray(rids, dtype=np.int64),
+        subtypes=np.asarray([subtype] * len(ids)),
+        successors=e(succ),
+        left_neighbours=ln,
+        right_neighbours=ln[:, ::-1].copy(),
+    )
+
+
 def straight_lanes(num_lanes: int = 3, length: float = 400.0, width: float = 3.5,
                    x0: float = -100.0, segments: int = 4) -> LaneGraph:
     """``num_lanes`` parallel lanes along +x, each cut into ``segments`` lanelets.
@@ -21,46 +75,14 @@ def straight_lanes(num_lanes: int = 3, length: float = 400.0, width: float = 3.5
     and lane ``i + 1`` is the left neighbour of lane ``i``.
     """
     seg_len = length / segments
-    ids, cls, lefts, rights, lids, rids = [], [], [], [], [], []
-    succ, left_n, right_n = [], [], []
-    idx = {}
-    for lane in range(num_lanes):
-        for s in range(segments):
-            xa, xb = x0 + s * seg_len, x0 + (s + 1) * seg_len
-            xs = np.linspace(xa, xb, 5)
-            right = np.stack([xs, np.full(5, lane * width)], -1)
-            left = np.stack([xs, np.full(5, (lane + 1) * width)], -1)
-            k = len(ids)
-            idx[(lane, s)] = k
-            ids.append(1000 + 100 * lane + s)
-            cls.append(resample_polyline(0.5 * (left + right), 10))
-            lefts.append(left)
-            rights.append(right)
-            lids.append(10_000 + 100 * (lane + 1) + s)
-            rids.append(10_000 + 100 * lane + s)
-    for lane in range(num_lanes):
-        for s in range(segments):
-            if s + 1 < segments:
-                succ.append((idx[(lane, s)], idx[(lane, s + 1)]))
-            if lane + 1 < num_lanes:
-                left_n.append((idx[(lane, s)], idx[(lane + 1, s)]))
-                right_n.append((idx[(lane + 1, s)], idx[(lane, s)]))
 
-    def e(x):
-        return np.asarray(x, dtype=np.int64).reshape(-1, 2)
+    def bounds(lane: int, s: int):
+        xs = np.linspace(x0 + s * seg_len, x0 + (s + 1) * seg_len, 5)
+        return (np.stack([xs, np.full(5, (lane + 1) * width)], -1),
+                np.stack([xs, np.full(5, lane * width)], -1))
 
-    return LaneGraph(
-        ids=np.asarray(ids, dtype=np.int64),
-        centerlines=np.stack(cls),
-        left_bounds=tuple(lefts),
-        right_bounds=tuple(rights),
-        left_bound_ids=np.asarray(lids, dtype=np.int64),
-        right_bound_ids=np.asarray(rids, dtype=np.int64),
-        subtypes=np.asarray(["highway"] * len(ids)),
-        successors=e(succ),
-        left_neighbours=e(left_n),
-        right_neighbours=e(right_n),
-    )
+    return lane_grid(num_lanes, segments, bounds, lanelet_ids=(1000, 100),
+                     bound_ids=(10_000, 100), subtype="highway")
 
 
 def synthetic_scene(
