@@ -146,13 +146,12 @@ def relative_pose(pose: Tensor, scale: float) -> Tensor:
                        -1)
 
 
-class RelativeSelfAttention(nn.Module):
-    """Self-attention among the agents of each scene with pairwise relative-pose encodings.
-
-    Keys and values of agent j as seen by agent i are ``W h_j + E(pose_j in i's frame)``, so the
-    layer is invariant to the scene frame. ``h``: (B, A, d); ``rel``: (B, A, A, d) encoded
-    relative poses; ``mask``: (B, A) bool real agents. Residual + LayerNorm, then a residual
-    feed-forward block with LayerNorm.
+class RelativePoseAttentionLayers(nn.Module):
+    """The layers shared by the agent attentions with relative-pose keys/values
+    (:class:`RelativeSelfAttention`, :class:`NeighbourSelfAttention`, SceneTransformer's
+    per-future attention); each subclass has its own ``forward``. Query, joint key/value and
+    relative-pose key/value projections, output projection, LayerNorm, feed-forward block and
+    its LayerNorm.
     """
 
     def __init__(self, dim: int, heads: int = 4) -> None:
@@ -165,6 +164,16 @@ class RelativeSelfAttention(nn.Module):
         self.norm = nn.LayerNorm(dim)
         self.ffn = MLP(dim, 2 * dim, dim)
         self.norm2 = nn.LayerNorm(dim)
+
+
+class RelativeSelfAttention(RelativePoseAttentionLayers):
+    """Self-attention among the agents of each scene with pairwise relative-pose encodings.
+
+    Keys and values of agent j as seen by agent i are ``W h_j + E(pose_j in i's frame)``, so the
+    layer is invariant to the scene frame. ``h``: (B, A, d); ``rel``: (B, A, A, d) encoded
+    relative poses; ``mask``: (B, A) bool real agents. Residual + LayerNorm, then a residual
+    feed-forward block with LayerNorm.
+    """
 
     def forward(self, h: Tensor, rel: Tensor, mask: Tensor) -> Tensor:
         b, a, d = h.shape
@@ -179,26 +188,15 @@ class RelativeSelfAttention(nn.Module):
         return self.norm2(h + self.ffn(h))
 
 
-class NeighbourSelfAttention(nn.Module):
+class NeighbourSelfAttention(RelativePoseAttentionLayers):
     """Self-attention of each agent to its ``K`` nearest agents (itself included), with
-    relative-pose encodings: :class:`RelativeSelfAttention` restricted to a neighbourhood, so
-    its cost is linear in the number of agents.
+    relative-pose encodings: :class:`RelativeSelfAttention` (same layers) restricted to a
+    neighbourhood, so its cost is linear in the number of agents.
 
     ``h``: (B, A, d); ``rel``: (B, A, K, d) encoded poses of the neighbours seen from each
     agent; ``nbr``: (B, A, K) long neighbour indices into A; ``nbr_mask``: (B, A, K) bool, real
     neighbours. Residual + LayerNorm, then a residual feed-forward block with LayerNorm.
     """
-
-    def __init__(self, dim: int, heads: int = 4) -> None:
-        super().__init__()
-        self.heads = heads
-        self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
-        self.kv_rel = nn.Linear(dim, 2 * dim, bias=False)
-        self.o = nn.Linear(dim, dim)
-        self.norm = nn.LayerNorm(dim)
-        self.ffn = MLP(dim, 2 * dim, dim)
-        self.norm2 = nn.LayerNorm(dim)
 
     def forward(self, h: Tensor, rel: Tensor, nbr: Tensor, nbr_mask: Tensor) -> Tensor:
         b, a, d = h.shape

@@ -37,7 +37,12 @@ from predictors.ablations.endpoint import (
 from predictors.common.adapter import SceneOutput
 from predictors.common.encoder import EncoderConfig, SceneEncoder
 from predictors.common.features import HISTORY_CHANNELS, Batch, FeatureConfig
-from predictors.common.layers import MLP, RelativeSelfAttention, masked_softmax, relative_pose
+from predictors.common.layers import (
+    MLP,
+    RelativePoseAttentionLayers,
+    masked_softmax,
+    relative_pose,
+)
 from predictors.common.trajectory import TrajectoryMLP
 from thomas_env.errors import ConfigError
 
@@ -82,12 +87,12 @@ class SceneTransformerConfig:
                               f"{self.heads}")
 
 
-class FutureSelfAttention(RelativeSelfAttention):
+class FutureSelfAttention(RelativePoseAttentionLayers):
     """Agent self-attention inside each future, with relative-pose keys/values.
 
     The layers (and their parameter names) are the encoder's
-    :class:`~predictors.common.layers.RelativeSelfAttention`; only the forward pass differs,
-    running over a futures axis.
+    (:class:`~predictors.common.layers.RelativePoseAttentionLayers`); the forward pass runs
+    over a futures axis.
 
     ``x``: (B, F, A, d) per-future agent features; ``rel``: (B, A, A, d) encoded relative poses
     (the same in every future); ``mask``: (B, A) real agents. Agent i of future f attends to
