@@ -136,19 +136,54 @@ def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
         return mp.read_bytes(), cp.read_bytes(), _scene_stats(scenes)
 
 
+#: OpenBLAS kernel set of the generator's workers on x86-64 machines with AVX2. numpy's
+#: bundled OpenBLAS picks its ``dot`` kernels by CPU (Haswell, SkylakeX, Sapphire Rapids, Zen):
+#: they sum in other orders, and highway-env's ``np.linalg.norm``/``dot`` calls then differ in
+#: the last bit, which its traffic amplifies (measured: 372 of the first 57,794 lines of the
+#: bundled roundabout train file differed on a Sapphire Rapids machine, 0 with this set).
+#: Haswell's kernels run on every x86-64 CPU with AVX2 (2013 on); on others (no AVX2, ARM)
+#: OpenBLAS chooses and the bundled data may differ in the last digit.
+OPENBLAS_CORETYPE = "Haswell"
+
+
+def pinned_environment() -> dict[str, str]:
+    """The environment variables the generator's worker processes start with: numpy without
+    :data:`DISABLED_CPU_FEATURES`, one OpenMP/OpenBLAS thread, and OpenBLAS's
+    :data:`OPENBLAS_CORETYPE` kernels where the CPU has AVX2."""
+    env = {"NPY_DISABLE_CPU_FEATURES": DISABLED_CPU_FEATURES, "OMP_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1"}
+    if _has_avx2():
+        env["OPENBLAS_CORETYPE"] = OPENBLAS_CORETYPE
+    return env
+
+
+def _has_avx2() -> bool:
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    import numpy as np
+
+    core = getattr(np, "_core", None) or np.core
+    try:
+        return bool(core._multiarray_umath.__cpu_features__.get("AVX2", False))
+    except AttributeError:
+        return False
+
+
 @contextlib.contextmanager
 def _pinned_pool(workers: int):
-    """A pool of ``workers`` spawned processes whose numpy runs without
-    :data:`DISABLED_CPU_FEATURES` and with one thread; this process's environment is restored
-    when the pool closes."""
+    """A pool of ``workers`` spawned processes started with :func:`pinned_environment`; this
+    process's environment is restored when the pool closes."""
     import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = multiprocessing.get_context("spawn")
-    saved = {k: os.environ.get(k) for k in ("NPY_DISABLE_CPU_FEATURES", "OMP_NUM_THREADS")}
-    os.environ["NPY_DISABLE_CPU_FEATURES"] = DISABLED_CPU_FEATURES
-    os.environ["OMP_NUM_THREADS"] = "1"
+    pinned = pinned_environment()
+    saved = {k: os.environ.get(k) for k in (*pinned, "OPENBLAS_CORETYPE")}
+    os.environ.pop("OPENBLAS_CORETYPE", None)
+    os.environ.update(pinned)
     try:
         with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
             yield pool, manager

@@ -50,3 +50,16 @@ def kind(request):
 
         bundled_or_skip()
     return request.param
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for the test, restored afterwards: on a shared 2-core machine two OpenMP
+    threads stall whenever another process takes a core (tests run up to 10x slower). Test
+    modules that run models use it with ``pytestmark = pytest.mark.usefixtures(...)``."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)

@@ -16,7 +16,6 @@ from predictors.ablations.collision_aware import (  # noqa: E402
     cell_headings,
     collision_aware_sample,
 )
-from predictors.ablations.endpoint import rank_pairing  # noqa: E402
 from predictors.ablations.learned_sampling import LearnedSamplingModel  # noqa: E402
 from predictors.ablations.predictor import (  # noqa: E402
     CHECKPOINT_DIR,
@@ -28,6 +27,7 @@ from predictors.ablations.predictor import (  # noqa: E402
 )
 from predictors.ablations.scalar import ScalarConfig, ScalarModel  # noqa: E402
 from predictors.common.encoder import EncoderConfig  # noqa: E402
+from predictors.common.endpoint import rank_pairing  # noqa: E402
 from predictors.common.features import collate, training_features  # noqa: E402
 from predictors.thomas.config import DecoderConfig, ThomasConfig  # noqa: E402
 from predictors.thomas.model import ThomasModel  # noqa: E402
@@ -39,12 +39,7 @@ from thomas_env.testing.synthetic import synthetic_scene  # noqa: E402
 ENC = EncoderConfig(hidden=16, heads=2, lane_layers=1, a2a_layers=1)
 
 
-@pytest.fixture(autouse=True)
-def _threads():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # ------------------------------------------------------------------ collision-aware sampler
@@ -199,8 +194,8 @@ def test_rank_pairing_sorts_each_agent_by_its_own_probability():
 
 
 def test_scalar_plugins_reject_the_other_objective(tmp_path):
-    from predictors.ablations.endpoint import config_to_dict
     from predictors.common.checkpoint import save_checkpoint
+    from predictors.common.endpoint import config_to_dict
 
     cfg = ScalarConfig(encoder=ENC, objective="joint", head_hidden=32, traj_hidden=32)
     model = ScalarModel(cfg)

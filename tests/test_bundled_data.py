@@ -108,8 +108,15 @@ def test_generator_workers_run_without_avx512_kernels():
 
     env = _run_in_worker(_numpy_features, ())
     assert env["NPY_DISABLE_CPU_FEATURES"] == DISABLED_CPU_FEATURES
-    assert env["OMP_NUM_THREADS"] == "1"
-    assert not any(v for k, v in env["features"].items() if k.startswith(("AVX512", "X86_V4")))
+    assert env["OMP_NUM_THREADS"] == "1" and env["OPENBLAS_NUM_THREADS"] == "1"
+    if env["features"].get("AVX2"):  # OpenBLAS pinned to one kernel set on x86-64 with AVX2
+        assert env["OPENBLAS_CORETYPE"] == "Haswell"
+    # numpy's dispatch targets among the disabled names are off (``__cpu_features__`` also
+    # reports plain CPU flags such as AVX512F, which stay True on an AVX-512 machine)
+    targets = set(env["dispatch"]) & set(DISABLED_CPU_FEATURES.split())
+    assert targets, env["dispatch"]
+    assert not any(env["features"].get(t) for t in targets), {
+        t: env["features"].get(t) for t in targets}
     # this process is left as it was
     assert os.environ.get("NPY_DISABLE_CPU_FEATURES") != DISABLED_CPU_FEATURES
 
@@ -121,5 +128,7 @@ def _numpy_features():
 
     core = getattr(np, "_core", None) or np.core
     feats = dict(core._multiarray_umath.__cpu_features__)
-    return {"features": feats, "NPY_DISABLE_CPU_FEATURES": os.environ.get(
-        "NPY_DISABLE_CPU_FEATURES"), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
+    keys = ("NPY_DISABLE_CPU_FEATURES", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+            "OPENBLAS_CORETYPE")
+    return {"features": feats, "dispatch": list(core._multiarray_umath.__cpu_dispatch__),
+            **{k: os.environ.get(k) for k in keys}}

@@ -76,12 +76,7 @@ CONFIG_CLS = {
 }
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tampered(tmp_path: Path, pid: str, path: str, value, name: str = "tampered.pt") -> Path:

@@ -10,9 +10,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from predictors.ablations.endpoint import config_to_dict  # noqa: E402
 from predictors.common.checkpoint import save_checkpoint  # noqa: E402
 from predictors.common.encoder import EncoderConfig  # noqa: E402
+from predictors.common.endpoint import config_to_dict  # noqa: E402
 from predictors.common.features import collate, training_features  # noqa: E402
 from predictors.ilvm import (  # noqa: E402
     DEFAULT_CHECKPOINT,
@@ -26,13 +26,7 @@ from thomas_env.errors import CheckpointError, PredictorError  # noqa: E402
 from thomas_env.testing import check_predictor  # noqa: E402
 from thomas_env.testing.synthetic import synthetic_scene  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def _threads():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 SMALL = ILVMConfig(encoder=EncoderConfig(hidden=16, heads=2, lane_layers=1, a2a_layers=1),

@@ -7,9 +7,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from predictors.ablations.endpoint import config_to_dict  # noqa: E402
 from predictors.common.checkpoint import save_checkpoint  # noqa: E402
 from predictors.common.encoder import EncoderConfig  # noqa: E402
+from predictors.common.endpoint import config_to_dict  # noqa: E402
 from predictors.common.features import collate, training_features  # noqa: E402
 from predictors.scene_transformer import (  # noqa: E402
     DEFAULT_CHECKPOINT,
@@ -26,12 +26,7 @@ SMALL = SceneTransformerConfig(
     head_hidden=32, traj_hidden=32, max_agents=16)
 
 
-@pytest.fixture(autouse=True)
-def _threads():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def small_model(seed: int = 0) -> SceneTransformerModel:

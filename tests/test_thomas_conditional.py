@@ -13,7 +13,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
 import thomas_env
 from predictors.common.adapter import split_groups
@@ -49,13 +48,7 @@ PID = "thomas-conditional-v0"
 ENTRY = "predictors.thomas.conditional:ThomasConditionalPredictor"
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread (shared 2-core machine); restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 TINY = ConditionalThomasConfig().replace(

@@ -28,15 +28,7 @@ from thomas_env.datatypes import LaneGraph, Snapshot
 from thomas_env.geometry import from_frame
 from thomas_env.testing import synthetic_scene
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared CPU two OpenMP threads stall whenever another process
-    takes a core (tests run 10x slower); restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 FC = FeatureConfig()
 

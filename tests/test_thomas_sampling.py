@@ -8,15 +8,7 @@ import torch
 
 from predictors.thomas.sampling import miss_extents, sample_endpoints
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared CPU two OpenMP threads stall whenever another process
-    takes a core (tests run 10x slower); restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _inside_np(c, pts, ext, area):

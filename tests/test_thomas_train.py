@@ -15,15 +15,7 @@ from predictors.thomas.train import strip_checkpoint, train
 from thomas_env.errors import CheckpointError
 from thomas_env.testing import synthetic_scene
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared CPU two OpenMP threads stall whenever another process
-    takes a core (tests run 10x slower); restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 TINY = ThomasConfig().replace(
     encoder={"hidden": 16, "heads": 2, "a2a_layers": 1, "lane_layers": 1},

@@ -31,9 +31,11 @@ app = typer.Typer(
 COMMAND_MODULES = (
     "thomas_env.commands.generate",
     "thomas_env.commands.data",
+    "thomas_env.commands.list",
     "thomas_env.commands.score",
     "thomas_env.commands.predict",
     "thomas_env.commands.evaluate",
+    "thomas_env.commands.preprocess",
     "thomas_env.commands.train",
     "thomas_env.commands.render",
     "thomas_env.commands.bench",

@@ -6,13 +6,23 @@ frame, the lane graph, agent types and the agents to predict) into a
 to lazy ``"module:attr"`` entry points, as Gymnasium registers environments::
 
     import thomas_env
-    thomas_env.register_predictor("my-pred-v0", entry_point="my_pkg.pred:MyPredictor")
+    thomas_env.register_predictor("my-pred-v0", entry_point="my_pkg.pred:MyPredictor",
+                                  trainer="my_pkg.train:train")
     p = thomas_env.make_predictor("my-pred-v0", horizon=30)
 
-Third-party packages can also declare, in their own ``pyproject.toml``::
+Every registration is a :class:`PredictorSpec` carrying the predictor's metadata: entry point,
+default kwargs, description, trainer, default checkpoint and the paper tables it fills. The
+built-ins are declared once, in :data:`BUILTINS`; ``thomas-env list``, ``thomas-env train``,
+``thomas-env benchmark`` and the paper tables read the registry, never a list of their own.
+
+Third-party packages can also declare, in their own ``pyproject.toml`` (found lazily, without
+importing the plugin; the trainer group is optional)::
 
     [project.entry-points."thomas_env.predictors"]
     my-pred-v0 = "my_pkg.pred:MyPredictor"
+
+    [project.entry-points."thomas_env.trainers"]
+    my-pred-v0 = "my_pkg.train:train"
 """
 
 from __future__ import annotations
@@ -20,7 +30,7 @@ from __future__ import annotations
 import importlib
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 
 import numpy as np
@@ -29,6 +39,8 @@ from thomas_env.datatypes import JointPrediction, Snapshot
 from thomas_env.errors import ConfigError, PredictorError
 
 ENTRY_POINT_GROUP = "thomas_env.predictors"
+#: entry points ``predictor-id = "module:function"``: trainers of entry-point plugins
+TRAINER_ENTRY_POINT_GROUP = "thomas_env.trainers"
 _ID_RE = re.compile(r"^(?:[\w.-]+/)?[A-Za-z0-9][\w.-]*-v\d+$")
 
 
@@ -93,14 +105,43 @@ def predictor_from_function(
                              supports_condition=supports_condition)
 
 
-@dataclass
+#: the paper tables a predictor can fill a row of (:mod:`thomas_env.evaluation.paper`)
+PAPER_TABLES = ("table1", "table2")
+
+
+@dataclass(frozen=True)
 class PredictorSpec:
-    """A registered predictor: id, lazy entry point and default kwargs."""
+    """A registered predictor and its metadata (as Gymnasium's ``EnvSpec``): the one record
+    the registry, ``thomas-env list``, ``thomas-env train`` and the paper tables read.
+
+    Attributes:
+        id: versioned id, ``name-vN``.
+        entry_point: ``"module:attr"`` (imported lazily by :meth:`load`) or a callable
+            returning a :class:`Predictor`.
+        kwargs: default keyword arguments of the entry point.
+        description: one line.
+        trainer: ``"module:function"`` that trains it (``thomas-env train --predictor ID``,
+            imported lazily), or None (not trainable from the CLI).
+        checkpoint: the default checkpoint, or None (no weights). For the built-ins, a path
+            relative to the folder holding the ``predictors`` package (the repository root),
+            e.g. ``predictors/thomas/checkpoints/thomas-v0.pt``: their classes load it by
+            default. For a plugin, what it was registered with.
+        tables: the paper tables it fills a row of (``"table1"``, ``"table2"``; see
+            :data:`thomas_env.evaluation.paper.TABLE1` and ``TABLE2``).
+        builtin: one of :data:`BUILTINS`.
+        source: where it was registered: ``"builtin"``, ``"register_predictor"`` or
+            ``"entry point (<distribution> <version>)"``.
+    """
 
     id: str
     entry_point: str | Callable[..., Predictor]
     kwargs: dict = field(default_factory=dict)
     description: str = ""
+    trainer: str | None = None
+    checkpoint: str | None = None
+    tables: tuple[str, ...] = ()
+    builtin: bool = False
+    source: str = "register_predictor"
 
     def load(self) -> Callable[..., Predictor]:
         if callable(self.entry_point):
@@ -119,62 +160,91 @@ class PredictorSpec:
         except AttributeError as e:
             raise ConfigError(f"{mod_name!r} has no attribute {attr!r} ({self.id!r})") from e
 
+    def to_dict(self) -> dict:
+        """JSON-able record (``thomas-env list --json``): ``id``, ``description``,
+        ``entry_point`` (a callable as ``module:qualname``), ``kwargs`` (values that are not
+        JSON as their ``repr``), ``trainer``, ``tables`` (a list), ``checkpoint``, ``builtin``,
+        ``source``."""
+        ep = self.entry_point
+        if callable(ep):
+            ep = f"{getattr(ep, '__module__', '?')}:{getattr(ep, '__qualname__', repr(ep))}"
+        kw = {k: v if isinstance(v, (str, int, float, bool, type(None))) else repr(v)
+              for k, v in self.kwargs.items()}
+        return {"id": self.id, "description": self.description, "entry_point": ep,
+                "kwargs": kw, "trainer": self.trainer, "tables": list(self.tables),
+                "checkpoint": self.checkpoint, "builtin": self.builtin, "source": self.source}
+
 
 registry: dict[str, PredictorSpec] = {}
 _entry_points_loaded = False
 
-#: Built-in predictors, registered idempotently at import.
-BUILTINS: dict[str, tuple[str, str]] = {
-    "constant-velocity-v0": (
-        "predictors.constant_velocity:ConstantVelocityPredictor",
-        "constant velocity from the last observed velocity (1 mode)",
-    ),
-    "kinematic-ctra-v0": (
-        "predictors.kinematic:CTRAPredictor",
-        "constant turn rate and acceleration, modes from a small set of accelerations/yaw rates",
-    ),
-    "thomas-v0": (
-        "predictors.thomas:ThomasPredictor",
-        "THOMAS: hierarchical heatmaps + MR sampling + learned scene-mode recombination (6 joint modes)",
-    ),
-    "thomas-marginal-v0": (
-        "predictors.thomas:ThomasMarginalPredictor",
-        "THOMAS before recombination: K=6 samples per agent paired by rank",
-    ),
-    "ilvm-v0": (
-        "predictors.ilvm:ILVMPredictor",
-        "ILVM: implicit latent variable model on the shared encoder (uniform mode probabilities)",
-    ),
-    "scene-transformer-v0": (
-        "predictors.scene_transformer:SceneTransformerPredictor",
-        "SceneTransformer-style joint decoder: F=6 futures with per-future agent self-attention",
-    ),
-    "scalar-marginal-v0": (
-        "predictors.ablations.predictor:ScalarMarginalPredictor",
-        "ablation: scalar multimodal regression head, marginal loss",
-    ),
-    "scalar-joint-v0": (
-        "predictors.ablations.predictor:ScalarJointPredictor",
-        "ablation: scalar multimodal regression head, joint (scene-level) loss",
-    ),
-    "heatmap-learned-marginal-v0": (
-        "predictors.ablations.predictor:HeatmapLearnedMarginalPredictor",
-        "ablation: THOMAS heatmap + learned endpoint sampling, marginal loss",
-    ),
-    "heatmap-learned-joint-v0": (
-        "predictors.ablations.predictor:HeatmapLearnedJointPredictor",
-        "ablation: THOMAS heatmap + learned endpoint sampling, joint loss",
-    ),
-    "thomas-collision-aware-v0": (
-        "predictors.ablations.predictor:CollisionAwarePredictor",
-        "ablation: THOMAS heatmap + collision-aware algorithmic sampling (appendix)",
-    ),
-    "thomas-conditional-v0": (
-        "predictors.thomas.conditional:ThomasConditionalPredictor",
-        "THOMAS given one agent's future: the plan, in every agent's frame, added to its "
-        "encoding; the ego follows the plan (conditional prediction)",
-    ),
-}
+
+def _builtin(id: str, entry_point: str, description: str, *, trainer: str | None = None,
+             checkpoint: str | None = None, tables: tuple[str, ...] = ()) -> PredictorSpec:
+    return PredictorSpec(id, entry_point, {}, description, trainer=trainer,
+                         checkpoint=checkpoint, tables=tables, builtin=True, source="builtin")
+
+
+_THOMAS_TRAIN = "predictors.thomas.train:train"
+_THOMAS_CKPT = "predictors/thomas/checkpoints/thomas-v0.pt"
+_ABL = "predictors.ablations"
+
+#: The built-in predictors with their metadata, registered idempotently at import: the one
+#: table of them (``thomas-env list``, ``thomas-env train``, the paper tables and the
+#: benchmark all read the registry this fills).
+BUILTINS: dict[str, PredictorSpec] = {s.id: s for s in (
+    _builtin("constant-velocity-v0", "predictors.constant_velocity:ConstantVelocityPredictor",
+             "constant velocity from the last observed velocity (1 mode)"),
+    _builtin("kinematic-ctra-v0", "predictors.kinematic:CTRAPredictor",
+             "constant turn rate and acceleration, modes from a small set of "
+             "accelerations/yaw rates"),
+    _builtin("thomas-v0", "predictors.thomas:ThomasPredictor",
+             "THOMAS: hierarchical heatmaps + MR sampling + learned scene-mode recombination "
+             "(6 joint modes)",
+             trainer=_THOMAS_TRAIN, checkpoint=_THOMAS_CKPT, tables=("table1", "table2")),
+    _builtin("thomas-marginal-v0", "predictors.thomas:ThomasMarginalPredictor",
+             "THOMAS before recombination: K=6 samples per agent paired by rank",
+             trainer=_THOMAS_TRAIN, checkpoint=_THOMAS_CKPT, tables=("table2",)),
+    _builtin("ilvm-v0", "predictors.ilvm:ILVMPredictor",
+             "ILVM: implicit latent variable model on the shared encoder (uniform mode "
+             "probabilities)",
+             trainer="predictors.ilvm.train:train",
+             checkpoint="predictors/ilvm/checkpoints/ilvm-v0.pt", tables=("table1",)),
+    _builtin("scene-transformer-v0", "predictors.scene_transformer:SceneTransformerPredictor",
+             "SceneTransformer-style joint decoder: F=6 futures with per-future agent "
+             "self-attention",
+             trainer="predictors.scene_transformer.train:train",
+             checkpoint="predictors/scene_transformer/checkpoints/scene-transformer-v0.pt",
+             tables=("table1",)),
+    _builtin("scalar-marginal-v0", f"{_ABL}.predictor:ScalarMarginalPredictor",
+             "ablation: scalar multimodal regression head, marginal loss",
+             trainer=f"{_ABL}.train:train_scalar_marginal",
+             checkpoint="predictors/ablations/checkpoints/scalar-marginal-v0.pt",
+             tables=("table2",)),
+    _builtin("scalar-joint-v0", f"{_ABL}.predictor:ScalarJointPredictor",
+             "ablation: scalar multimodal regression head, joint (scene-level) loss",
+             trainer=f"{_ABL}.train:train_scalar_joint",
+             checkpoint="predictors/ablations/checkpoints/scalar-joint-v0.pt",
+             tables=("table2",)),
+    _builtin("heatmap-learned-marginal-v0", f"{_ABL}.predictor:HeatmapLearnedMarginalPredictor",
+             "ablation: THOMAS heatmap + learned endpoint sampling, marginal loss",
+             trainer=f"{_ABL}.train:train_learned_marginal",
+             checkpoint="predictors/ablations/checkpoints/heatmap-learned-marginal-v0.pt",
+             tables=("table2",)),
+    _builtin("heatmap-learned-joint-v0", f"{_ABL}.predictor:HeatmapLearnedJointPredictor",
+             "ablation: THOMAS heatmap + learned endpoint sampling, joint loss",
+             trainer=f"{_ABL}.train:train_learned_joint",
+             checkpoint="predictors/ablations/checkpoints/heatmap-learned-joint-v0.pt",
+             tables=("table2",)),
+    _builtin("thomas-collision-aware-v0", f"{_ABL}.predictor:CollisionAwarePredictor",
+             "ablation: THOMAS heatmap + collision-aware algorithmic sampling (appendix)",
+             checkpoint=_THOMAS_CKPT, tables=("table2",)),
+    _builtin("thomas-conditional-v0", "predictors.thomas.conditional:ThomasConditionalPredictor",
+             "THOMAS given one agent's future: the plan, in every agent's frame, added to its "
+             "encoding; the ego follows the plan (conditional prediction)",
+             trainer="predictors.thomas.conditional_train:train",
+             checkpoint="predictors/thomas/checkpoints/thomas-conditional-v0.pt"),
+)}
 
 
 def register_predictor(
@@ -183,12 +253,29 @@ def register_predictor(
     *,
     description: str = "",
     override: bool = False,
+    trainer: str | None = None,
+    tables: Sequence[str] | None = None,
+    checkpoint: str | None = None,
     **kwargs,
 ) -> None:
     """Register ``id`` (``name-vN``) bound to ``entry_point`` (``"module:attr"`` or a callable).
 
-    Re-registering the same id with the same entry point is a no-op (idempotent); a different
-    entry point needs ``override=True``.
+    Args:
+        id: versioned id.
+        entry_point: ``"module:attr"`` (imported when first made) or a callable.
+        description: one line, shown by ``thomas-env list``.
+        override: replace a different registration of ``id``.
+        trainer: ``"module:function"`` training it (``thomas-env train``; see
+            :mod:`thomas_env.commands.train` for the signature).
+        tables: paper tables (:data:`PAPER_TABLES`) it adds a row to in
+            ``thomas-env benchmark``.
+        checkpoint: its default checkpoint; recorded in the spec and, as before, passed to
+            the entry point as its ``checkpoint=`` default.
+        **kwargs: other default keyword arguments of the entry point.
+
+    Re-registering the same id with the same entry point and kwargs is a no-op (idempotent;
+    metadata given then must match the registered one); anything different needs
+    ``override=True``.
     """
     if not _ID_RE.match(id):
         raise ConfigError(f"predictor id {id!r} must look like 'name-v0' (versioned)")
@@ -201,13 +288,29 @@ def register_predictor(
             "thomas_env.predictor_from_function (entry_point=lambda: "
             "predictor_from_function(fn)), or pass a Predictor class or a factory that takes "
             "keyword arguments only")
+    if trainer is not None and ":" not in str(trainer):
+        raise ConfigError(f"trainer {trainer!r} of {id!r} must be 'module:function'")
+    if isinstance(tables, str):
+        tables = (tables,)
+    tables = None if tables is None else tuple(tables)
+    bad = [t for t in tables or () if t not in PAPER_TABLES]
+    if bad:
+        raise ConfigError(f"tables of {id!r}: unknown {bad}; known: {list(PAPER_TABLES)}")
+    if checkpoint is not None:
+        checkpoint = str(checkpoint)
+        kwargs = {"checkpoint": checkpoint, **kwargs}
     if old is not None and not override:
-        if old.entry_point == entry_point and old.kwargs == kwargs:
+        same_meta = all(new is None or new == was for new, was in (
+            (trainer, old.trainer), (tables, old.tables), (checkpoint, old.checkpoint)))
+        if old.entry_point == entry_point and old.kwargs == kwargs and same_meta:
             return
         raise ConfigError(
-            f"predictor {id!r} is already registered to {old.entry_point!r}; pass override=True"
+            f"predictor {id!r} is already registered to {old.entry_point!r}"
+            + ("" if old.entry_point != entry_point or old.kwargs != kwargs
+               else " with other metadata") + "; pass override=True"
         )
-    registry[id] = PredictorSpec(id, entry_point, dict(kwargs), description)
+    registry[id] = PredictorSpec(id, entry_point, dict(kwargs), description, trainer=trainer,
+                                 checkpoint=checkpoint, tables=tables or ())
 
 
 def _is_plain_function(fn) -> bool:
@@ -224,13 +327,30 @@ def _is_plain_function(fn) -> bool:
 
 
 def _load_entry_points() -> None:
+    """Register every ``thomas_env.predictors`` entry point not registered yet (without
+    importing it), then bind the ``thomas_env.trainers`` entry points (name: predictor id,
+    value: ``"module:function"``) to the registered predictors that have no trainer."""
     global _entry_points_loaded
     if _entry_points_loaded:
         return
     _entry_points_loaded = True
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name not in registry:
-            register_predictor(ep.name, ep.value, description=f"plugin from {ep.value}")
+        if ep.name in registry:
+            continue
+        register_predictor(ep.name, ep.value, description=f"plugin from {ep.value}")
+        registry[ep.name] = replace(registry[ep.name],
+                                                source=f"entry point ({_dist_name(ep)})")
+    for ep in metadata.entry_points(group=TRAINER_ENTRY_POINT_GROUP):
+        spec = registry.get(ep.name)
+        if spec is not None and spec.trainer is None and ":" in ep.value:
+            registry[ep.name] = replace(spec, trainer=ep.value)
+
+
+def _dist_name(ep) -> str:
+    dist = getattr(ep, "dist", None)
+    if dist is None:
+        return ep.value
+    return f"{dist.metadata['Name'] or dist.name} {dist.version}"
 
 
 def refresh_entry_points() -> None:
@@ -246,6 +366,13 @@ def list_predictors() -> list[str]:
     return sorted(registry)
 
 
+def predictor_specs() -> list[PredictorSpec]:
+    """The :class:`PredictorSpec` of every registered predictor (built-ins and discovered
+    plugins), sorted by id."""
+    _load_entry_points()
+    return [registry[k] for k in sorted(registry)]
+
+
 def predictor_spec(id: str) -> PredictorSpec:
     """The :class:`PredictorSpec` registered as ``id`` (built-ins and entry-point plugins).
 
@@ -258,6 +385,19 @@ def predictor_spec(id: str) -> PredictorSpec:
         known = ", ".join(sorted(registry))
         raise ConfigError(f"unknown predictor {id!r}; registered: {known}")
     return spec
+
+
+def place_predictor(p: Predictor, device: str | None, precision: str | None) -> Predictor:
+    """``p`` moved to torch ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"``) with
+    ``precision`` (``"32"``, ``"bf16-mixed"``) by its ``to_device(device, precision)`` method,
+    which the learned predictors have; a predictor without one (no model: the kinematic
+    baselines) is returned as it is and runs on the CPU. None for both: unchanged."""
+    if device is None and precision is None:
+        return p
+    move = getattr(p, "to_device", None)
+    if callable(move):
+        return move(device or "cpu", precision) or p
+    return p
 
 
 def make_predictor(id: str, **kwargs) -> Predictor:
@@ -433,9 +573,10 @@ def checked_predict_batch(predictor, snapshots: Sequence[Snapshot],
 
 
 def register_builtins() -> None:
-    """Register the built-in predictors (safe to call more than once)."""
-    for pid, (ep, desc) in BUILTINS.items():
-        register_predictor(pid, ep, description=desc)
+    """Register the built-in predictors that are not registered (safe to call more than once;
+    an id re-registered with ``override=True`` keeps its new registration)."""
+    for pid, spec in BUILTINS.items():
+        registry.setdefault(pid, spec)
 
 
 register_builtins()

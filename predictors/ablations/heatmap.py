@@ -17,9 +17,9 @@ import torch
 from torch import Tensor
 
 from predictors.ablations.collision_aware import CollisionAwareConfig, collision_aware_sample
-from predictors.ablations.endpoint import empty_outputs, scene_outputs
 from predictors.common.adapter import OVERSIZE_RULES, SceneOutput, ScenePredictor
 from predictors.common.encoder import EncoderOutput
+from predictors.common.endpoint import empty_outputs, scene_outputs
 from predictors.common.features import Batch, SceneFeatures, collate
 from thomas_env.errors import ConfigError
 from thomas_env.predictor import Predictor

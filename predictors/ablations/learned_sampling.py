@@ -30,16 +30,16 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from predictors.ablations.endpoint import (
+from predictors.ablations.heatmap import heatmap_cells
+from predictors.ablations.scalar import OBJECTIVES
+from predictors.common.adapter import SceneOutput
+from predictors.common.endpoint import (
     empty_outputs,
     per_mode_displacement,
     rank_pairing,
     scene_mean,
     scene_outputs,
 )
-from predictors.ablations.heatmap import heatmap_cells
-from predictors.ablations.scalar import OBJECTIVES
-from predictors.common.adapter import SceneOutput
 from predictors.common.features import Batch
 from predictors.common.fields import Int, OneOf, Real, Section, check_fields, heads_divide
 from predictors.common.layers import MLP, CrossAttention

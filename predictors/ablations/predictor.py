@@ -22,16 +22,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from predictors.ablations.endpoint import CheckpointPredictor
 from predictors.ablations.heatmap import CollisionAwarePredictor
 from predictors.ablations.learned_sampling import LearnedSamplingConfig, LearnedSamplingModel
 from predictors.ablations.scalar import ScalarConfig, ScalarModel
+from predictors.common.adapter import CheckpointDevice
+from predictors.common.endpoint import CheckpointPredictor
 from thomas_env.errors import CheckpointError
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 
 
-class _ObjectivePredictor(CheckpointPredictor):
+class _ObjectivePredictor(CheckpointDevice, CheckpointPredictor):
+    """A trained ablation (``device=`` / ``precision=`` as
+    :class:`~predictors.common.adapter.CheckpointDevice`)."""
+
     objective = "marginal"
 
     def __init__(self, checkpoint=None, **kw) -> None:

@@ -26,7 +26,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from predictors.ablations.endpoint import (
+from predictors.common.adapter import SceneOutput
+from predictors.common.encoder import EncoderConfig, SceneEncoder
+from predictors.common.endpoint import (
     cv_endpoint,
     empty_outputs,
     finish_endpoint_loss,
@@ -35,8 +37,6 @@ from predictors.ablations.endpoint import (
     scene_mean,
     scene_outputs,
 )
-from predictors.common.adapter import SceneOutput
-from predictors.common.encoder import EncoderConfig, SceneEncoder
 from predictors.common.features import HISTORY_CHANNELS, Batch, FeatureConfig
 from predictors.common.fields import Int, OneOf, Real, Section, check_fields
 from predictors.common.layers import MLP

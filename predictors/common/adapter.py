@@ -14,16 +14,30 @@
   (``oversize="error"``) with a :class:`~thomas_env.errors.PredictorError` naming both counts.
   Agents are never dropped silently. In a split scene, joint mode ``l`` joins every group's
   ``l``-th most probable mode and its probability is the mean of theirs.
+
+:class:`DevicePlacement` gives the learned predictors their ``device=`` / ``precision=``
+keywords (:mod:`predictors.common.device`: ``"auto"``, ``"cpu"``, ``"cuda"``, ``"cuda:N"``;
+``"32"`` or ``"bf16-mixed"``), :meth:`DevicePlacement.to_device`, and pickling that sends the
+model on the CPU and places it again in the receiving process (evaluation workers).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
+from predictors.common.device import (
+    autocast_networks,
+    check_precision,
+    model_device,
+    resolve_device,
+)
 from predictors.common.features import FeatureConfig, SceneFeatures, build_features
 from thomas_env.datatypes import JointPrediction, Snapshot
 from thomas_env.errors import ConfigError, PredictorError
@@ -101,6 +115,10 @@ class ScenePredictor:
     def _run(self, feats: list[SceneFeatures]) -> list[SceneOutput]:
         raise NotImplementedError
 
+    def _inference(self):
+        """Context of the model passes of one :meth:`predict_batch` (precision; none here)."""
+        return contextlib.nullcontext()
+
     # ------------------------------------------------------------------
 
     def _check(self, s: Snapshot) -> None:
@@ -145,8 +163,9 @@ class ScenePredictor:
                 idx = present[g]
                 jobs.append((i, idx, build_features(subset_snapshot(s, idx), self.features_cfg)))
         outs: list[SceneOutput] = []
-        for c in range(0, len(jobs), self.batch_scenes):
-            outs.extend(self._run([j[2] for j in jobs[c:c + self.batch_scenes]]))
+        with self._inference():
+            for c in range(0, len(jobs), self.batch_scenes):
+                outs.extend(self._run([j[2] for j in jobs[c:c + self.batch_scenes]]))
         per: dict[int, list[tuple[np.ndarray, SceneFeatures, SceneOutput]]] = {}
         for (i, amap, feat), out in zip(jobs, outs, strict=True):
             per.setdefault(i, []).append((amap, feat, out))
@@ -187,3 +206,90 @@ class ScenePredictor:
             marginal_probabilities=None if k is None else mprob,
         )
 
+
+
+def _module_from_bytes(data: bytes) -> torch.nn.Module:
+    return torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+
+
+class _OnCpu:
+    """Pickles as a CPU copy of ``module`` (the live module stays where it is)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        self.module = module
+
+    def __reduce__(self):
+        buf = io.BytesIO()
+        torch.save(self.module, buf)
+        return _module_from_bytes, (buf.getvalue(),)
+
+
+class DevicePlacement:
+    """Mixin of the learned predictors: the device and precision of ``self.model``.
+
+    Attributes:
+        device: the resolved :class:`torch.device` the model runs on.
+        precision: ``"32"`` or ``"bf16-mixed"`` (:mod:`predictors.common.device`).
+        device_spec: the spec it was resolved from (``"auto"``, ``"cuda"``, ...), resolved
+            again in a process that unpickles the predictor.
+
+    A subclass sets ``self.model`` and calls :meth:`_place` in its ``__init__``; batches are
+    moved with ``batch.to(self.device)`` and :meth:`_inference` wraps the model passes.
+    """
+
+    device: torch.device = torch.device("cpu")
+    precision: str = "32"
+    device_spec: str = "cpu"
+
+    @staticmethod
+    def resolve_for(model, device) -> torch.device:
+        """The device a predictor of ``model`` runs on: ``device`` resolved, or (None) where
+        the given model already is, or the CPU for a model still to be loaded."""
+        if device is not None:
+            return resolve_device(device)
+        return model_device(model) if model is not None else torch.device("cpu")
+
+    def _place(self, device, precision) -> None:
+        """Resolve ``device`` (None: where the model is) and ``precision``; move the model."""
+        dev = self.resolve_for(self.model, device)
+        self.precision = check_precision(precision, dev)
+        self.device = dev
+        self.device_spec = str(dev) if device is None else str(device)
+        if model_device(self.model) != dev:
+            self.model = self.model.to(dev)
+
+    def to_device(self, device="auto", precision: str | None = None):
+        """Move the model to ``device`` (:func:`~predictors.common.device.resolve_device`),
+        optionally with another ``precision``; returns ``self``.
+
+        Raises:
+            ConfigError: an unknown device or precision, or CUDA where there is none.
+        """
+        self._place(device, self.precision if precision is None else precision)
+        return self
+
+    def _inference(self):
+        return autocast_networks(self.model, self.device, self.precision)
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        if self.device.type != "cpu":
+            state["model"] = _OnCpu(self.model)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.device.type != "cpu":  # sent on the CPU: place it again in this process
+            self._place(self.device_spec, self.precision)
+
+
+class CheckpointDevice(DevicePlacement):
+    """:class:`DevicePlacement` for subclasses of
+    :class:`predictors.common.endpoint.CheckpointPredictor` (put it first among the bases):
+    adds ``device=`` (default: the CPU, or where ``model`` is) and ``precision=``."""
+
+    def __init__(self, checkpoint=None, *, model=None, device=None,
+                 precision: str | None = None, **kwargs) -> None:
+        super().__init__(checkpoint, model=model, device=self.resolve_for(model, device),
+                         **kwargs)
+        self._place(device, precision)

@@ -158,19 +158,26 @@ def snapshot_frame(snapshot: Snapshot, reference: int | None = None) -> SceneFra
             barycentre of the present agents (validation/test rule).
     """
     h = snapshot.history
-    present = h.valid[:, -1]
+    return _frame(np.stack([h.x[:, -1], h.y[:, -1]], -1), h.yaw[:, -1], h.valid[:, -1],
+                  reference)
+
+
+def _frame(xy: np.ndarray, yaw: np.ndarray, present: np.ndarray,
+           reference: int | None) -> SceneFrame:
+    """:func:`snapshot_frame` from the (A, 2) current positions, (A,) headings and presence."""
     if not present.any():
         return SceneFrame(origin=np.zeros(2), yaw=0.0, agent=-1)
-    xy = np.stack([h.x[:, -1], h.y[:, -1]], -1)
     if reference is None:
         bary = xy[present].mean(axis=0)
         d = np.where(present, np.hypot(*(xy - bary).T), np.inf)
         reference = int(np.argmin(d))
-    return SceneFrame(origin=xy[reference].copy(), yaw=float(h.yaw[reference, -1]),
+    return SceneFrame(origin=xy[reference].copy(), yaw=float(yaw[reference]),
                       agent=int(reference))
 
 
-def _lane_arrays(lanes: LaneGraph, frame: SceneFrame, p: int) -> tuple[np.ndarray, dict]:
+def _lane_points(lanes: LaneGraph, p: int) -> tuple[np.ndarray, dict]:
+    """(M, P, 2) centerlines [m] resampled to ``p`` points (original frame, float64) and the
+    relation -> (E, 2) int64 edges: the frame-independent part of the lane arrays."""
     m = lanes.num_lanelets
     if m == 0:
         ctr = np.zeros((0, p, 2))
@@ -178,7 +185,6 @@ def _lane_arrays(lanes: LaneGraph, frame: SceneFrame, p: int) -> tuple[np.ndarra
         ctr = np.asarray(lanes.centerlines, dtype=np.float64)
         if ctr.shape[1] != p:
             ctr = np.stack([resample_polyline(c, p) for c in ctr])
-        ctr = to_frame(ctr, frame.origin, frame.yaw)
 
     def pairs(e):
         return np.asarray(e, dtype=np.int64).reshape(-1, 2)
@@ -189,7 +195,19 @@ def _lane_arrays(lanes: LaneGraph, frame: SceneFrame, p: int) -> tuple[np.ndarra
         "left": pairs(lanes.left_neighbours),
         "right": pairs(lanes.right_neighbours),
     }
-    return ctr.astype(np.float32), edges
+    return ctr, edges
+
+
+def _lanes_in_frame(ctr: np.ndarray, frame: SceneFrame) -> np.ndarray:
+    """:func:`_lane_points` centerlines in the scene frame (float32)."""
+    if ctr.shape[0]:
+        ctr = to_frame(ctr, frame.origin, frame.yaw)
+    return ctr.astype(np.float32)
+
+
+def _lane_arrays(lanes: LaneGraph, frame: SceneFrame, p: int) -> tuple[np.ndarray, dict]:
+    ctr, edges = _lane_points(lanes, p)
+    return _lanes_in_frame(ctr, frame), edges
 
 
 def _local_lanes(pose: np.ndarray, speed_vec: np.ndarray, lane_ctr: np.ndarray,
@@ -217,31 +235,60 @@ def _local_lanes(pose: np.ndarray, speed_vec: np.ndarray, lane_ctr: np.ndarray,
     return out
 
 
-def build_features(
+@dataclass(frozen=True, eq=False)
+class PreparedScene:
+    """The frame-independent part of one snapshot's features (what a feature cache stores).
+
+    :func:`finish_features` turns it into :class:`SceneFeatures` for a reference agent with the
+    same operations, in the same order, as :func:`build_features` (which is
+    ``finish_features(prepare_features(...))``), so features from a cache are bit-identical
+    to features built from the scene. A agents in the snapshot, N present, H history steps,
+    M lanelets of P points, T' future steps.
+
+    Attributes:
+        agent_index: (N,) int64 indices of the present agents in the snapshot.
+        last_xy: (A, 2) current positions [m] (original frame); last_yaw: (A,) headings
+            [rad]; present: (A,) bool (the scene-frame rule needs every agent).
+        hx, hy, hyaw, hvx, hvy: (N, H) float64 history of the present agents (original
+            frame, front-padded with zeros); hv: (N, H) bool observed.
+        static: (N, 7) float32 static channels (see :data:`STATIC_CHANNELS`).
+        lane_ctr: (M, P, 2) float64 centerlines [m], original frame, resampled to P points.
+        edges: relation -> (E, 2) int64 lanelet pairs.
+        fxy: (N, T', 2) logged future [m] (original frame) or None; fval: (N, T') bool.
+        num_agents_total: A.
+        scene_id: provenance.
+    """
+
+    agent_index: np.ndarray
+    last_xy: np.ndarray
+    last_yaw: np.ndarray
+    present: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+    hyaw: np.ndarray
+    hvx: np.ndarray
+    hvy: np.ndarray
+    hv: np.ndarray
+    static: np.ndarray
+    lane_ctr: np.ndarray
+    edges: dict
+    fxy: np.ndarray | None
+    fval: np.ndarray | None
+    num_agents_total: int
+    scene_id: str = ""
+
+
+def prepare_features(
     snapshot: Snapshot,
     cfg: FeatureConfig,
     *,
-    reference: int | None = None,
     future: tuple[np.ndarray, np.ndarray] | None = None,
-    loss_agents: np.ndarray | None = None,
-) -> SceneFeatures:
-    """Arrays for one snapshot (see :class:`SceneFeatures`).
-
-    Args:
-        snapshot: the history view (original frame).
-        cfg: feature settings.
-        reference: reference agent for the scene frame (training draws it at random);
-            default the barycentre rule.
-        future: optional ``(xy (A, T', 2) [m] original frame, valid (A, T') bool)`` logged
-            future for the training targets (T' >= T; the first T steps are used).
-        loss_agents: optional (A,) bool, the snapshot agents whose losses count (default:
-            every present agent with a valid final future step).
-    """
+) -> PreparedScene:
+    """The frame-independent arrays of :func:`build_features` (see :class:`PreparedScene`)."""
     hlen = cfg.history_steps
     h = snapshot.history
     present = h.valid[:, -1].copy()
     idx = np.flatnonzero(present)
-    frame = snapshot_frame(snapshot, reference)
 
     # history: last H steps of the snapshot, front-padded as unobserved
     def last(a, fill):
@@ -251,8 +298,53 @@ def build_features(
         pad = np.full((a.shape[0], hlen - a.shape[1]), fill, dtype=a.dtype)
         return np.concatenate([pad, a], axis=1)
 
-    hx, hy, hyaw = last(h.x, 0.0), last(h.y, 0.0), last(h.yaw, 0.0)
-    hvx, hvy, hv = last(h.vx, 0.0), last(h.vy, 0.0), last(h.valid, False)
+    ag = snapshot.agents
+    n = len(idx)
+    static = np.zeros((n, STATIC_CHANNELS), dtype=np.float32)
+    groups = np.asarray([_TYPE_GROUP.get(str(t), 3) for t in np.asarray(ag.types)[idx]],
+                        dtype=np.int64)
+    static[np.arange(n), groups] = 1.0
+    sv = np.asarray(ag.size_valid)[idx]
+    static[:, 4] = np.where(sv, np.asarray(ag.length)[idx] / cfg.size_scale, 0.0)
+    static[:, 5] = np.where(sv, np.asarray(ag.width)[idx] / cfg.size_scale, 0.0)
+    static[:, 6] = sv
+
+    lane_ctr, edges = _lane_points(snapshot.lanes, cfg.lane_points)
+    fxy = fval = None
+    if future is not None:
+        fxy, fval = future
+        fxy = np.asarray(fxy)[idx, :cfg.future_steps]
+        fval = np.asarray(fval)[idx, :cfg.future_steps]
+    return PreparedScene(
+        agent_index=idx,
+        last_xy=np.stack([h.x[:, -1], h.y[:, -1]], -1),
+        last_yaw=np.asarray(h.yaw[:, -1]).copy(),
+        present=present,
+        hx=last(h.x, 0.0), hy=last(h.y, 0.0), hyaw=last(h.yaw, 0.0),
+        hvx=last(h.vx, 0.0), hvy=last(h.vy, 0.0), hv=last(h.valid, False),
+        static=static,
+        lane_ctr=lane_ctr,
+        edges=edges,
+        fxy=fxy,
+        fval=fval,
+        num_agents_total=snapshot.num_agents,
+        scene_id=snapshot.scene_id,
+    )
+
+
+def finish_features(
+    prep: PreparedScene,
+    cfg: FeatureConfig,
+    *,
+    reference: int | None = None,
+    loss_agents: np.ndarray | None = None,
+) -> SceneFeatures:
+    """:class:`SceneFeatures` of a prepared snapshot in the frame of ``reference`` (arguments
+    as :func:`build_features`)."""
+    idx = prep.agent_index
+    frame = _frame(prep.last_xy, prep.last_yaw, prep.present, reference)
+    hx, hy, hyaw = prep.hx, prep.hy, prep.hyaw
+    hvx, hvy, hv = prep.hvx, prep.hvy, prep.hv
     xy_s = to_frame(np.stack([hx, hy], -1), frame.origin, frame.yaw)  # (N, H, 2) scene frame
     yaw_s = wrap_angle(hyaw - frame.yaw)
     c = np.cos(frame.yaw)
@@ -279,27 +371,15 @@ def build_features(
         -1,
     ).astype(np.float32)
 
-    ag = snapshot.agents
     n = len(idx)
-    static = np.zeros((n, STATIC_CHANNELS), dtype=np.float32)
-    groups = np.asarray([_TYPE_GROUP.get(str(t), 3) for t in np.asarray(ag.types)[idx]],
-                        dtype=np.int64)
-    static[np.arange(n), groups] = 1.0
-    sv = np.asarray(ag.size_valid)[idx]
-    static[:, 4] = np.where(sv, np.asarray(ag.length)[idx] / cfg.size_scale, 0.0)
-    static[:, 5] = np.where(sv, np.asarray(ag.width)[idx] / cfg.size_scale, 0.0)
-    static[:, 6] = sv
-
-    lane_ctr, edges = _lane_arrays(snapshot.lanes, frame, cfg.lane_points)
+    lane_ctr = _lanes_in_frame(prep.lane_ctr, frame)
     lane_nbr = _local_lanes(pose, v_s[:, -1], lane_ctr, cfg)
 
     t = cfg.future_steps
     fut = np.zeros((n, t, 2), dtype=np.float32)
     fut_valid = np.zeros((n, t), dtype=bool)
-    if future is not None:
-        fxy, fval = future
-        fxy = np.asarray(fxy)[idx, :t]
-        fval = np.asarray(fval)[idx, :t]
+    if prep.fxy is not None:
+        fxy, fval = prep.fxy, prep.fval
         tt = fxy.shape[1]
         fs = to_frame(fxy, frame.origin, frame.yaw) - pose[:, None, :2]
         fa = np.stack([ca[:, None] * fs[..., 0] + sa[:, None] * fs[..., 1],
@@ -312,20 +392,116 @@ def build_features(
         loss_mask = np.asarray(loss_agents, dtype=bool)[idx] & fut_valid[:, -1]
     return SceneFeatures(
         frame=frame,
-        num_agents_total=snapshot.num_agents,
+        num_agents_total=prep.num_agents_total,
         agent_index=idx,
         pose=pose.astype(np.float32),
         speed=speed.astype(np.float32),
         hist=hist,
-        static=static,
+        static=prep.static,
         lane_ctr=lane_ctr,
-        edges=edges,
+        edges=prep.edges,
         lane_nbr=lane_nbr,
         fut=fut,
         fut_valid=fut_valid,
         loss_mask=loss_mask,
-        scene_id=snapshot.scene_id,
+        scene_id=prep.scene_id,
     )
+
+
+def build_features(
+    snapshot: Snapshot,
+    cfg: FeatureConfig,
+    *,
+    reference: int | None = None,
+    future: tuple[np.ndarray, np.ndarray] | None = None,
+    loss_agents: np.ndarray | None = None,
+) -> SceneFeatures:
+    """Arrays for one snapshot (see :class:`SceneFeatures`).
+
+    Args:
+        snapshot: the history view (original frame).
+        cfg: feature settings.
+        reference: reference agent for the scene frame (training draws it at random);
+            default the barycentre rule.
+        future: optional ``(xy (A, T', 2) [m] original frame, valid (A, T') bool)`` logged
+            future for the training targets (T' >= T; the first T steps are used).
+        loss_agents: optional (A,) bool, the snapshot agents whose losses count (default:
+            every present agent with a valid final future step).
+    """
+    return finish_features(prepare_features(snapshot, cfg, future=future), cfg,
+                           reference=reference, loss_agents=loss_agents)
+
+
+def training_future(scene: Scene, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """(A, t, 2) logged future [m] after the current step and (A, t) validity, padded as
+    unobserved past the end of the log."""
+    s = scene.current_step
+    tr = scene.trajectory
+    fxy = np.stack([tr.x, tr.y], -1)[:, s + 1: s + 1 + t]
+    fval = tr.valid[:, s + 1: s + 1 + t]
+    if fxy.shape[1] < t:  # short log: pad as unobserved
+        pad = t - fxy.shape[1]
+        fxy = np.concatenate([fxy, np.zeros((fxy.shape[0], pad, 2))], 1)
+        fval = np.concatenate([fval, np.zeros((fval.shape[0], pad), bool)], 1)
+    return fxy, fval
+
+
+def training_window(scene: Scene, cfg: FeatureConfig) -> PreparedScene:
+    """The frame-independent part of a training sample of ``scene`` (history and future
+    window, lanes): what :func:`training_features` draws from and a feature cache stores."""
+    snap = Snapshot.from_scene(scene, history_steps=cfg.history_steps,
+                               future_steps=cfg.future_steps)
+    return prepare_features(snap, cfg, future=training_future(scene, cfg.future_steps))
+
+
+def draw_candidates(scene: Scene, cfg: FeatureConfig) -> tuple[np.ndarray, np.ndarray]:
+    """What :func:`training_draw` draws from: the (int64) indices of the agents present at the
+    current step and of those that also have a logged position at the horizon."""
+    s = scene.current_step
+    tr = scene.trajectory
+    present = tr.valid[:, s]
+    t = cfg.future_steps
+    fval = tr.valid[:, s + 1: s + 1 + t]
+    horizon = fval[:, -1] if fval.shape[1] == t else np.zeros(scene.num_agents, dtype=bool)
+    return np.flatnonzero(present), np.flatnonzero(present & horizon)
+
+
+def prepared_candidates(prep: PreparedScene) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`draw_candidates` of a prepared training window."""
+    horizon = np.zeros(prep.num_agents_total, dtype=bool)
+    if prep.fval is not None and prep.fval.shape[1]:
+        horizon[prep.agent_index] = prep.fval[:, -1]
+    return np.flatnonzero(prep.present), np.flatnonzero(prep.present & horizon)
+
+
+def training_draw(present: np.ndarray, candidates: np.ndarray, rng: np.random.Generator, *,
+                  max_agents: int = 8, random_reference: bool = True
+                  ) -> tuple[int | None, np.ndarray]:
+    """The random choices of a training sample, in :func:`training_features`' order.
+
+    Args:
+        present: (n,) indices of the present agents; candidates: (c,) indices of those with a
+            logged position at the horizon (:func:`draw_candidates`).
+        rng: the epoch's generator (consumed exactly as :func:`training_features` does).
+        max_agents, random_reference: as :func:`training_features`.
+
+    Returns:
+        (reference agent or None, indices of the loss agents).
+    """
+    ref = None
+    if random_reference and len(present):
+        ref = int(rng.choice(present))
+    cand = candidates
+    if len(cand) > max_agents:
+        cand = rng.choice(cand, size=max_agents, replace=False)
+    return ref, cand
+
+
+def loss_mask_of(num_agents: int, loss_idx: np.ndarray) -> np.ndarray:
+    """(A,) bool with ``loss_idx`` set."""
+    loss_agents = np.zeros(num_agents, dtype=bool)
+    loss_agents[loss_idx] = True
+    return loss_agents
 
 
 def training_features(
@@ -342,26 +518,87 @@ def training_features(
     and at most ``max_agents`` agents with a logged position at the horizon are drawn at random
     for the losses; every present agent is still encoded as context.
     """
-    snap = Snapshot.from_scene(scene, history_steps=cfg.history_steps,
-                               future_steps=cfg.future_steps)
-    s = scene.current_step
-    tr = scene.trajectory
-    fxy = np.stack([tr.x, tr.y], -1)[:, s + 1: s + 1 + cfg.future_steps]
-    fval = tr.valid[:, s + 1: s + 1 + cfg.future_steps]
-    if fxy.shape[1] < cfg.future_steps:  # short log: pad as unobserved
-        pad = cfg.future_steps - fxy.shape[1]
-        fxy = np.concatenate([fxy, np.zeros((fxy.shape[0], pad, 2))], 1)
-        fval = np.concatenate([fval, np.zeros((fval.shape[0], pad), bool)], 1)
-    present = snap.present
-    ref = None
-    if random_reference and present.any():
-        ref = int(rng.choice(np.flatnonzero(present)))
-    cand = np.flatnonzero(present & fval[:, -1])
-    if len(cand) > max_agents:
-        cand = rng.choice(cand, size=max_agents, replace=False)
-    loss_agents = np.zeros(scene.num_agents, dtype=bool)
-    loss_agents[cand] = True
-    return build_features(snap, cfg, reference=ref, future=(fxy, fval), loss_agents=loss_agents)
+    prep = training_window(scene, cfg)
+    present, cand = prepared_candidates(prep)
+    ref, loss_idx = training_draw(present, cand, rng, max_agents=max_agents,
+                                  random_reference=random_reference)
+    return finish_features(prep, cfg, reference=ref,
+                           loss_agents=loss_mask_of(scene.num_agents, loss_idx))
+
+
+@dataclass(frozen=True)
+class TrainingSample:
+    """The ``make_features`` of :func:`predictors.common.training.fit` for models trained on
+    :func:`training_features`, in its three parts, so that the trainer can draw an epoch's
+    random choices up front and build the samples elsewhere (DataLoader worker processes,
+    one share per ``torch.distributed`` rank, from a feature cache).
+
+    ``sample(scene, rng)`` is ``training_features(scene, cfg, rng, max_agents=...,
+    random_reference=...)``, bit for bit; so is
+    ``sample.build(sample.window(scene), *sample.draw(*draw_candidates(scene, cfg), rng))``.
+
+    Attributes:
+        cfg: the model's feature settings.
+        max_agents: loss agents per scene [agents].
+        random_reference: draw the reference agent (else the barycentre rule).
+    """
+
+    cfg: FeatureConfig
+    max_agents: int = 8
+    random_reference: bool = True
+
+    def __call__(self, scene: Scene, rng: np.random.Generator) -> SceneFeatures:
+        return training_features(scene, self.cfg, rng, max_agents=self.max_agents,
+                                 random_reference=self.random_reference)
+
+    def window(self, scene: Scene) -> PreparedScene:
+        """:func:`training_window` of ``scene``."""
+        return training_window(scene, self.cfg)
+
+    def candidates(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`draw_candidates` of ``scene`` (cheap: two columns of the validity mask)."""
+        return draw_candidates(scene, self.cfg)
+
+    def draw(self, present: np.ndarray, candidates: np.ndarray,
+             rng: np.random.Generator) -> tuple[int | None, np.ndarray]:
+        """:func:`training_draw` with this sample's settings."""
+        return training_draw(present, candidates, rng, max_agents=self.max_agents,
+                             random_reference=self.random_reference)
+
+    def build(self, prep: PreparedScene, reference: int | None,
+              loss_idx: np.ndarray) -> SceneFeatures:
+        """The sample of a prepared window for the drawn reference and loss agents."""
+        return finish_features(prep, self.cfg, reference=reference,
+                               loss_agents=loss_mask_of(prep.num_agents_total, loss_idx))
+
+
+#: the functions whose source (with the feature config) versions a feature cache
+#: (:func:`feature_code_hash`): everything between a Scene and a training sample
+CACHED_CODE = ("snapshot_frame", "_frame", "_lane_points", "_lanes_in_frame", "_local_lanes",
+               "prepare_features", "finish_features", "training_future", "training_window",
+               "draw_candidates", "prepared_candidates", "training_draw", "loss_mask_of",
+               "PreparedScene", "SceneFeatures")
+
+
+def feature_code_hash(cfg: FeatureConfig, extra: Sequence[str] = ()) -> str:
+    """A 16-hex-digit hash of the source of :data:`CACHED_CODE`, of
+    :meth:`thomas_env.datatypes.Snapshot.from_scene`, of ``extra`` strings and of ``cfg``'s
+    values: a feature cache built under another hash is stale."""
+    import dataclasses
+    import hashlib
+    import inspect
+    import json
+    import sys
+
+    mod = sys.modules[__name__]
+    h = hashlib.sha256()
+    for name in CACHED_CODE:
+        h.update(inspect.getsource(getattr(mod, name)).encode())
+    h.update(inspect.getsource(Snapshot.from_scene).encode())
+    for e in extra:
+        h.update(e.encode())
+    h.update(json.dumps(dataclasses.asdict(cfg), sort_keys=True).encode())
+    return h.hexdigest()[:16]
 
 
 @dataclass
@@ -407,15 +644,28 @@ class Batch:
     def num_agents(self) -> int:
         return int(self.hist.shape[0])
 
-    def to(self, device) -> Batch:
-        """Copy of the batch on ``device``."""
+    def to(self, device, non_blocking: bool = False) -> Batch:
+        """Copy of the batch on ``device`` (the same tensors where they already are there)."""
         kw = {}
         for name in self.__dataclass_fields__:
             v = getattr(self, name)
             if name == "edges":
-                v = {k: e.to(device) for k, e in v.items()}
+                v = {k: e.to(device, non_blocking=non_blocking) for k, e in v.items()}
             elif hasattr(v, "to"):
-                v = v.to(device)
+                v = v.to(device, non_blocking=non_blocking)
+            kw[name] = v
+        return Batch(**kw)
+
+    def pin_memory(self) -> Batch:
+        """Copy with every tensor in page-locked memory (what a CUDA ``DataLoader`` with
+        ``pin_memory=True`` calls), so that ``to(cuda, non_blocking=True)`` overlaps."""
+        kw = {}
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if name == "edges":
+                v = {k: e.pin_memory() for k, e in v.items()}
+            elif hasattr(v, "pin_memory"):
+                v = v.pin_memory()
             kw[name] = v
         return Batch(**kw)
 

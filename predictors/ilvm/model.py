@@ -36,9 +36,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from predictors.ablations.endpoint import cv_endpoint, empty_outputs, scene_outputs
 from predictors.common.adapter import SceneOutput
 from predictors.common.encoder import EncoderOutput, SceneEncoder
+from predictors.common.endpoint import cv_endpoint, empty_outputs, scene_outputs
 from predictors.common.features import HISTORY_CHANNELS, Batch
 from predictors.common.layers import MLP, RelativeSelfAttention, relative_pose
 from predictors.common.trajectory import TrajectoryMLP, trajectory_loss

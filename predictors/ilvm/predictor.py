@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from predictors.ablations.endpoint import CheckpointPredictor
+from predictors.common.adapter import CheckpointDevice
+from predictors.common.endpoint import CheckpointPredictor
 from predictors.ilvm.config import ILVMConfig
 from predictors.ilvm.model import ILVMModel
 
@@ -12,7 +13,7 @@ from predictors.ilvm.model import ILVMModel
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "ilvm-v0.pt"
 
 
-class ILVMPredictor(CheckpointPredictor):
+class ILVMPredictor(CheckpointDevice, CheckpointPredictor):
     """ILVM: K = 6 joint samples from the latent prior, uniform scene-mode probabilities.
 
     Args:
@@ -20,7 +21,9 @@ class ILVMPredictor(CheckpointPredictor):
         oversize: ``"split"`` (default) or ``"error"`` for scenes with more than
             ``max_agents`` present agents.
         batch_scenes: scenes per forward pass.
-        device: torch device.
+        device: ``"auto"``, ``"cpu"``, ``"cuda"``, ``"cuda:N"`` (default: the CPU, or where
+            ``model`` is; :mod:`predictors.common.device`).
+        precision: ``"32"`` (default) or ``"bf16-mixed"``.
     """
 
     model_cls = ILVMModel

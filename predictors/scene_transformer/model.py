@@ -25,7 +25,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from predictors.ablations.endpoint import (
+from predictors.common.adapter import SceneOutput
+from predictors.common.encoder import EncoderConfig, SceneEncoder
+from predictors.common.endpoint import (
     cv_endpoint,
     empty_outputs,
     finish_endpoint_loss,
@@ -34,8 +36,6 @@ from predictors.ablations.endpoint import (
     scene_mean,
     scene_outputs,
 )
-from predictors.common.adapter import SceneOutput
-from predictors.common.encoder import EncoderConfig, SceneEncoder
 from predictors.common.features import HISTORY_CHANNELS, Batch, FeatureConfig
 from predictors.common.fields import Int, Real, Section, check_fields, heads_divide
 from predictors.common.layers import (

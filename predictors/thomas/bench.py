@@ -54,17 +54,23 @@ def _time(pred, snap: Snapshot, repeats: int) -> float:
     return 1000.0 * statistics.median(ts)
 
 
-def run(quick: bool = False) -> dict:
-    """Time both decoders (see the module docstring); returns the figures."""
+def run(quick: bool = False, device: str = "cpu", precision: str = "32") -> dict:
+    """Time both decoders (see the module docstring) on ``device`` (``"cpu"``, ``"cuda"``,
+    ``"cuda:N"``, ``"auto"``) with ``precision`` (``"32"`` or ``"bf16-mixed"``); returns the
+    figures."""
+    from predictors.common.device import check_precision, describe, resolve_device
     from predictors.thomas.predictor import ThomasPredictor
+
+    dev = resolve_device(device)
+    precision = check_precision(precision, dev)
 
     threads = int(os.environ.get("THOMAS_BENCH_THREADS", "1"))
     old_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         model, weights = _model()
-        hier = ThomasPredictor(model=model)
-        dense = ThomasPredictor(model=model, dense=True)
+        hier = ThomasPredictor(model=model, device=dev, precision=precision)
+        dense = ThomasPredictor(model=hier.model, dense=True, device=dev, precision=precision)
         snaps = {n: Snapshot.from_scene(synthetic_scene(num_agents=n, seed=0, num_lanes=5,
                                                         late_entry=False)) for n in SIZES}
         rep = 1 if quick else 7
@@ -98,7 +104,9 @@ def run(quick: bool = False) -> dict:
     out.update({
         "refine": list(model.cfg.decoder.refine),
         "threads": threads,
-        "device": "cpu",
+        "device": str(dev),
+        "device_name": describe(dev),
+        "precision": precision,
         "weights": weights,
         "repeats": rep,
         "dense_repeats": drep,
@@ -118,7 +126,8 @@ def format_result(result: dict) -> str:
         return "-" if v is None else f"{v:.2f}x"
 
     lines = [
-        f"THOMAS inference per scene (CPU, {result['threads']} threads, {result['weights']})",
+        f"THOMAS inference per scene ({result.get('device_name', 'cpu')}, precision "
+        f"{result.get('precision', '32')}, {result['threads']} CPU threads, {result['weights']})",
         f"grid points per agent: hierarchical {result['points_evaluated']} "
         f"(refine {tuple(result['refine'])}), dense {result['dense_points']}",
         "",

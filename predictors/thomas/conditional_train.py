@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from predictors.ablations.training import strip_checkpoint as strip_baseline_checkpoint
+from predictors.common.baseline_training import strip_checkpoint as strip_baseline_checkpoint
 from predictors.common.checkpoint import read_checkpoint
-from predictors.common.features import build_features
+from predictors.common.features import build_features, training_future
 from predictors.common.training import TrainConfig, _same_config, fit
 from predictors.thomas.conditional import (
     ARCH,
@@ -68,14 +68,7 @@ def conditional_training_features(scene: Scene, cfg: ConditionalThomasConfig,
     fc = cfg.features
     t = fc.future_steps
     snap = Snapshot.from_scene(scene, history_steps=fc.history_steps, future_steps=t)
-    s = scene.current_step
-    tr = scene.trajectory
-    fxy = np.stack([tr.x, tr.y], -1)[:, s + 1: s + 1 + t]
-    fval = tr.valid[:, s + 1: s + 1 + t]
-    if fxy.shape[1] < t:  # short log: pad as unobserved
-        pad = t - fxy.shape[1]
-        fxy = np.concatenate([fxy, np.zeros((fxy.shape[0], pad, 2))], 1)
-        fval = np.concatenate([fval, np.zeros((fval.shape[0], pad), bool)], 1)
+    fxy, fval = training_future(scene, t)
     present = snap.present
     ref = int(rng.choice(np.flatnonzero(present))) if present.any() else None
     cc = cfg.condition

@@ -11,6 +11,12 @@
 Both load the shipped checkpoint ``predictors/thomas/checkpoints/thomas-v0.pt`` by default and
 any other with ``checkpoint=PATH``; both also return the K per-agent samples as
 ``marginal_trajectories`` / ``marginal_probabilities``.
+
+Both run on ``device=`` (``"cpu"`` by default for a checkpoint, the given model's device for
+``model=``; ``"auto"``, ``"cuda"``, ``"cuda:N"``, see :mod:`predictors.common.device`) with
+``precision=`` ``"32"`` (default) or ``"bf16-mixed"``. In an environment::
+
+    thomas_env.parallel_env(predictor=make_predictor("thomas-v0", device="cuda"))
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from predictors.common.adapter import SceneOutput, ScenePredictor
+from predictors.common.adapter import DevicePlacement, SceneOutput, ScenePredictor
 from predictors.common.checkpoint import load_checkpoint_model
 from predictors.common.features import SceneFeatures, collate
 from predictors.thomas.config import ThomasConfig
@@ -56,7 +62,7 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> tuple[ThomasModel
     return model, meta
 
 
-class ThomasPredictor(ScenePredictor, Predictor):
+class ThomasPredictor(DevicePlacement, ScenePredictor, Predictor):
     """``thomas-v0``: THOMAS with scene-mode recombination (joint forecasts).
 
     Args:
@@ -70,6 +76,10 @@ class ThomasPredictor(ScenePredictor, Predictor):
         max_agents: agents per pass (default: the config's, 128).
         batch_scenes: scenes per forward pass.
         threads: torch CPU threads to use (default: leave torch's setting).
+        device: ``"auto"``, ``"cpu"``, ``"cuda"``, ``"cuda:N"`` (default: the CPU, or where
+            ``model`` is); CUDA where there is none is a ConfigError, never a fallback.
+        precision: ``"32"`` (default) or ``"bf16-mixed"`` (the networks under bfloat16
+            autocast, :func:`predictors.common.device.autocast_networks`).
     """
 
     name = "thomas-v0"
@@ -79,12 +89,15 @@ class ThomasPredictor(ScenePredictor, Predictor):
                  model: ThomasModel | None = None, hard: bool | None = None,
                  refine: tuple[int, ...] | None = None, dense: bool = False,
                  oversize: str = "split", max_agents: int | None = None,
-                 batch_scenes: int = 16, threads: int | None = None) -> None:
+                 batch_scenes: int = 16, threads: int | None = None,
+                 device: str | torch.device | None = None, precision: str | None = None) -> None:
+        self.resolve_for(model, device)  # a bad device fails before the checkpoint is read
         if model is None:
             model, meta = load_model(checkpoint)
         else:
             meta = {}
         self.model = model
+        self._place(device, precision)
         self.meta = meta
         cfg = model.cfg
         self.cfg = cfg
@@ -130,11 +143,11 @@ class ThomasPredictor(ScenePredictor, Predictor):
                                  predictor=getattr(self, "name", "thomas"),
                                  case=snapshot.scene_id, step=snapshot.step, field="agent")
         i = int(rows[0])
-        batch = collate([feat])
+        batch = collate([feat]).to(self.device)
         was_training = self.model.training
         self.model.eval()
         try:
-            with torch.no_grad():
+            with torch.no_grad(), self._inference():
                 enc = self.model.encoder(batch)
                 heat = self.model.heatmap(enc, batch, slice(i, i + 1), refine=self.refine,
                                           dense=self.dense)
@@ -148,8 +161,9 @@ class ThomasPredictor(ScenePredictor, Predictor):
             size.append(torch.full((int(keep.sum()),), float(lv.resolution)))
         xy_scene = from_agent_frame(torch.cat(xy)[None], batch.pose[i: i + 1])[0]
         fr = feat.frame
-        return {"xy": from_frame(xy_scene.double().numpy(), fr.origin, fr.yaw),
-                "value": torch.cat(val).double().numpy(), "size": torch.cat(size).numpy()}
+        return {"xy": from_frame(xy_scene.double().cpu().numpy(), fr.origin, fr.yaw),
+                "value": torch.cat(val).double().cpu().numpy(),
+                "size": torch.cat(size).numpy()}
 
     def _run(self, feats: list[SceneFeatures]) -> list[SceneOutput]:
         if self.threads:
@@ -157,8 +171,9 @@ class ThomasPredictor(ScenePredictor, Predictor):
         was_training = self.model.training
         self.model.eval()
         try:
-            return self.model.infer(collate(feats), dense=self.dense, refine=self.refine,
-                                    hard=self.hard, joint=self.joint)
+            with self._inference():
+                return self.model.infer(collate(feats).to(self.device), dense=self.dense,
+                                        refine=self.refine, hard=self.hard, joint=self.joint)
         finally:
             self.model.train(was_training)
 

@@ -6,6 +6,13 @@ trajectory MLP and the recombination module are trained together (see
 (Adam, lr 1e-3 halved at 3/16, 6/16, 9/16, 13/16 of the epochs, at most 8 predicted agents per
 training scene, random reference agent), validation metrics per epoch with
 ``thomas-v0``'s joint forecasts.
+
+Where and how it runs (:class:`predictors.common.training.Runtime`): ``device`` (``"cpu"`` by
+default in Python, ``--device auto`` on the command line), ``precision`` (``"32"`` or
+``"bf16-mixed"``), ``accumulate`` (gradient accumulation), ``workers`` (DataLoader processes),
+``init`` (fine-tune from a checkpoint's weights); ``train_scenes`` may be a
+:class:`~predictors.common.cache.FeatureCache`; under ``torchrun`` it trains with
+DistributedDataParallel.
 """
 
 from __future__ import annotations
@@ -15,10 +22,16 @@ from pathlib import Path
 
 import torch
 
-from predictors.ablations.training import strip_checkpoint as strip_baseline_checkpoint
-from predictors.ablations.training import train_baseline
+from predictors.common.baseline_training import strip_checkpoint as strip_baseline_checkpoint
+from predictors.common.baseline_training import train_baseline
 from predictors.common.checkpoint import read_checkpoint
-from predictors.common.training import _same_config
+from predictors.common.features import FeatureConfig
+from predictors.common.training import (
+    _same_config,
+    apply_overrides,
+    init_config,
+    training_runtime,
+)
 from predictors.thomas.config import ThomasConfig
 from predictors.thomas.model import ARCH, VERSION, ThomasModel
 from predictors.thomas.predictor import ThomasPredictor
@@ -48,6 +61,12 @@ def train(
     meta: dict | None = None,
     log=None,
     val_max_scenes: int | None = None,
+    device: str | None = None,
+    precision: str | None = None,
+    accumulate: int | None = None,
+    workers: int | None = None,
+    init: str | Path | None = None,
+    config_overrides: dict | None = None,
 ) -> dict:
     """Train a THOMAS model; the trainer behind ``thomas-env train --predictor thomas-v0``.
 
@@ -68,22 +87,44 @@ def train(
         meta: provenance stored in the checkpoint.
         log: per-epoch line logger (default stderr).
         val_max_scenes: validate on the first this-many validation scenes only.
+        device: ``"cpu"``, ``"auto"``, ``"cuda"``, ``"cuda:N"`` (default: the current
+            :class:`~predictors.common.training.Runtime`'s, the CPU).
+        precision: ``"32"`` or ``"bf16-mixed"``.
+        accumulate: micro-batches per optimisation step.
+        workers: DataLoader worker processes building the samples.
+        init: start from this checkpoint's weights (and, without ``config``, its config)
+            with a fresh optimizer and schedule.
+        config_overrides: nested dict merged into the config (``{"encoder": {"hidden":
+            64}}``, :func:`~predictors.common.training.apply_overrides`).
 
     Returns:
         Summary: ``predictor``, ``epochs``, ``minutes``, ``checkpoint``, ``parameters``,
         ``history`` (per-epoch losses and ``val_*`` metrics), ``final`` (last epoch's record).
     """
+    if init is not None and config is None and resume is None:
+        config = init_config(init, arch=ARCH, version=VERSION, from_dict=ThomasConfig.from_dict)
+    if config_overrides:
+        config = apply_overrides(config or ThomasConfig(), config_overrides)
     if resume is not None and config is not None:
         # the shared loop resumes with the checkpoint's config: a config given here must be it
         ck = read_checkpoint(resume, arch=ARCH, version=VERSION)
         _same_config(ck.get("config", {}), config.to_dict(), str(resume))
+    options = {"device": device, "precision": precision, "accumulate": accumulate,
+               "workers": workers, "init": None if init is None else str(init)}
+    with training_runtime(standard_features=True,
+                          **{k: v for k, v in options.items() if v is not None}):
+        return train_baseline(
+            "thomas-v0", train_scenes, model_cls=ThomasModel, config_cls=ThomasConfig,
+            config=config or ThomasConfig(), predictor_factory=lambda m: ThomasPredictor(model=m),
+            val_scenes=val_scenes, epochs=epochs, out=out, resume=resume, seed=seed,
+            batch_size=batch_size, threads=threads, lr=lr, max_agents=max_agents,
+            progress=progress, meta=meta, log=log, val_max_scenes=val_max_scenes)
 
-    return train_baseline(
-        "thomas-v0", train_scenes, model_cls=ThomasModel, config_cls=ThomasConfig,
-        config=config or ThomasConfig(), predictor_factory=lambda m: ThomasPredictor(model=m),
-        val_scenes=val_scenes, epochs=epochs, out=out, resume=resume, seed=seed,
-        batch_size=batch_size, threads=threads, lr=lr, max_agents=max_agents, progress=progress,
-        meta=meta, log=log, val_max_scenes=val_max_scenes)
+
+def feature_config(predictor_id: str = "thomas-v0") -> FeatureConfig:
+    """The feature config ``thomas-env preprocess --predictor thomas-v0`` caches (the
+    default model's)."""
+    return ThomasConfig().features
 
 
 def strip_checkpoint(src: str | Path, dst: str | Path) -> Path:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import typer
 
+from thomas_env.commands.options import device_option, precision_option
 from thomas_env.errors import ConfigError, ThomasEnvError
 
 DATA_HELP = (
@@ -107,6 +108,17 @@ def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
     return out
 
 
+def resolve_device_option(device: str, precision: str, what: str) -> tuple[str, str]:
+    """``--device`` / ``--precision`` resolved (:mod:`predictors.common.device`) and announced
+    on stderr; returns the device as a string (``"cpu"``, ``"cuda:0"``) and the precision."""
+    from predictors.common.device import announce, check_precision, resolve_device
+
+    dev = resolve_device(device)
+    prec = check_precision(precision, dev)
+    announce(dev, prec, what)
+    return str(dev), prec
+
+
 def check_out_dir(out: Path | None, option: str = "--out") -> None:
     """Fail before any work when ``out`` cannot take the results: an existing file, or a folder
     that cannot be created or written into. Creates the folder."""
@@ -149,6 +161,8 @@ def _run_and_report(
     address: str | None = None,
     resume: bool = False,
     force: bool = False,
+    device: str | None = None,
+    precision: str | None = None,
 ) -> None:
     import json
 
@@ -175,6 +189,8 @@ def _run_and_report(
         out_dir=out,
         resume=resume,
         force=force,
+        device=device,
+        precision=precision,
     )
     if result.settings.get("resumed_cases"):
         _err(f"resumed: {result.settings['resumed_cases']} case result(s) read back from "
@@ -196,6 +212,7 @@ def _run_and_report(
         _err(f"wrote {kind}: {p}")
     if json_out:
         obj = result.to_dict()
+        obj["device"] = result.settings.get("device", "cpu")
         if by_scenario:
             obj["by_scenario"] = result.scenario_rows()
         if out is not None:
@@ -281,6 +298,8 @@ def register(app: typer.Typer) -> None:
             False, "--resume", help="Continue the unfinished run in --out (same settings)."),
         force: bool = typer.Option(
             False, "--force", help="Start over even if --out holds an unfinished run."),
+        device: str = device_option(),
+        precision: str = precision_option(),
         conditional: bool = typer.Option(
             False, "--conditional",
             help="Conditional prediction: give each predictor the ego's logged future and "
@@ -293,6 +312,7 @@ def register(app: typer.Typer) -> None:
         rates as fractions.
         """
         check_out_dir(out)
+        dev, prec = resolve_device_option(device, precision, "evaluate")
         if shuffle_repeats < 1:
             raise ConfigError(f"--shuffle-repeats must be >= 1, got {shuffle_repeats}")
         preds = with_checkpoints(list(predictor), list(checkpoint))
@@ -312,7 +332,7 @@ def register(app: typer.Typer) -> None:
             history_steps=history_steps, workers=workers, out=out, json_out=json_out,
             progress=progress, by_scenario=by_scenario, threads=threads,
             conditional=conditional, backend=backend, address=address, resume=resume,
-            force=force,
+            force=force, device=dev, precision=prec,
         )
 
     @app.command("benchmark")
@@ -343,6 +363,8 @@ def register(app: typer.Typer) -> None:
             help="sequential | process | ray (default: sequential, process with --workers > 1)."),
         address: str = typer.Option(
             None, "--address", help="Ray cluster to join with --backend ray."),
+        device: str = device_option(),
+        precision: str = precision_option(),
         no_real_check: bool = typer.Option(
             False, "--no-real-check",
             help="Skip the real-traffic check (the shipped Argoverse 2 scenario in 4 s "
@@ -366,6 +388,7 @@ def register(app: typer.Typer) -> None:
         from thomas_env.viz.plots import write_benchmark_plots
 
         check_out_dir(out)
+        dev, prec = resolve_device_option(device, precision, "benchmark")
         sweep = () if no_sweep else None
         kwargs = {} if sweep is None else {"sweep": sweep}
         report = run_benchmark(
@@ -373,7 +396,7 @@ def register(app: typer.Typer) -> None:
             collision=collision, batch_size=batch_size, workers=workers,
             plotter=write_benchmark_plots, threads=threads, backend=backend,
             address=address, resume=resume, force=force, real_check=not no_real_check,
-            **kwargs,
+            device=dev, precision=prec, **kwargs,
         )
         if json_out:
             typer.echo(json.dumps(report, allow_nan=False, default=str))

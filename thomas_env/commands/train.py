@@ -2,49 +2,129 @@
 
 ::
 
-    thomas-env train --predictor thomas-v0 [--data PATH] [--split train] [--epochs N]
-                     [--out CKPT] [--resume CKPT] [--seed S] [--val-data PATH] [--json]
+    thomas-env train --predictor thomas-v0 [--data PATH | --cache CACHE] [--split train]
+                     [--epochs N] [--out CKPT] [--resume CKPT | --init CKPT] [--seed S]
+                     [--device auto|cpu|cuda|cuda:N] [--precision 32|bf16-mixed]
+                     [--accumulate K] [--workers N] [--model-config JSON] [--val-data PATH]
+                     [--json]
 
-Trainers are looked up in :data:`TRAINERS` (predictor id -> ``"module:function"``, imported
-lazily so this command needs no torch until it runs). A trainer is called as::
+Trainers are looked up in :data:`TRAINERS`, a view of the ``trainer`` field of the predictor
+registry (:class:`thomas_env.predictor.PredictorSpec`; predictor id -> ``"module:function"``,
+imported lazily so this command needs no torch until it runs). A trainer is called as::
 
     fn(train_scenes, *, val_scenes, epochs, out, resume, seed, batch_size, threads,
        progress, meta) -> dict
 
 and returns a JSON-able summary (at least ``epochs``, ``minutes``, ``checkpoint``); ``epochs``
-and ``batch_size`` may be None, meaning the trainer's default. Other predictors register
-theirs with :func:`register_trainer`. Validation data default to the ``val`` split of the
-training data (skipped with a note when there is none); they only feed the per-epoch metrics.
+and ``batch_size`` may be None, meaning the trainer's default. Other predictors declare
+theirs with ``register_predictor(..., trainer=...)`` (or the ``thomas_env.trainers``
+entry-point group), or bind one later with :func:`register_trainer`. Validation data default
+to the ``val`` split of the training data (skipped with a note when there is none); they only
+feed the per-epoch metrics.
+
+Device, precision, gradient accumulation, DataLoader workers and ``--init`` reach the trainer
+through :func:`predictors.common.training.training_runtime` (every trainer built on
+:func:`predictors.common.training.fit` honours them; one that is not is refused for any
+non-default value). ``--model-config`` is passed as ``config_overrides=``. ``--cache`` passes a
+:class:`predictors.common.cache.FeatureCache` (``thomas-env preprocess``) instead of scenes,
+for the trainers whose module has ``feature_config``.
+
+Started by ``torchrun`` (``torchrun --nproc_per_node N -m thomas_env train ...``) every
+process trains its share with DistributedDataParallel; rank 0 alone validates, logs, writes
+the checkpoint and prints the summary.
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import os
 import shlex
 import sys
+from collections.abc import MutableMapping
 from pathlib import Path
 
 import typer
 
+from thomas_env.commands.options import device_option, precision_option
 from thomas_env.errors import ConfigError, DataError
 
-#: predictor id -> trainer entry point "module:function"
-TRAINERS: dict[str, str] = {
-    "thomas-v0": "predictors.thomas.train:train",
-    "thomas-marginal-v0": "predictors.thomas.train:train",
-    "thomas-conditional-v0": "predictors.thomas.conditional_train:train",
-    "ilvm-v0": "predictors.ilvm.train:train",
-    "scene-transformer-v0": "predictors.scene_transformer.train:train",
-    "scalar-marginal-v0": "predictors.ablations.train:train_scalar_marginal",
-    "scalar-joint-v0": "predictors.ablations.train:train_scalar_joint",
-    "heatmap-learned-marginal-v0": "predictors.ablations.train:train_learned_marginal",
-    "heatmap-learned-joint-v0": "predictors.ablations.train:train_learned_joint",
-}
+
+class TrainerTable(MutableMapping):
+    """predictor id -> trainer ``"module:function"``: a live view of the ``trainer`` of every
+    registered :class:`~thomas_env.predictor.PredictorSpec` (built-ins, ``register_predictor(
+    ..., trainer=...)`` and entry-point plugins), plus :attr:`extra`, the trainers bound by
+    :func:`register_trainer` to ids that are not registered predictors.
+
+    Setting the entry of a registered predictor replaces the trainer in its spec; deleting it
+    clears it (no second list to keep in step with the registry).
+    """
+
+    def __init__(self) -> None:
+        #: trainers of ids that are not registered predictors
+        self.extra: dict[str, str] = {}
+
+    def _spec(self, predictor_id: str):
+        from thomas_env.predictor import predictor_specs, registry
+
+        predictor_specs()  # entry-point plugins first
+        return registry.get(predictor_id)
+
+    def __getitem__(self, predictor_id: str) -> str:
+        spec = self._spec(predictor_id)
+        if spec is not None and spec.trainer is not None:
+            return spec.trainer
+        if predictor_id in self.extra:
+            return self.extra[predictor_id]
+        raise KeyError(predictor_id)
+
+    def __setitem__(self, predictor_id: str, entry_point: str) -> None:
+        from dataclasses import replace
+
+        from thomas_env.predictor import registry
+
+        spec = self._spec(predictor_id)
+        if spec is None:
+            self.extra[predictor_id] = entry_point
+        else:
+            registry[predictor_id] = replace(spec, trainer=entry_point)
+            self.extra.pop(predictor_id, None)
+
+    def __delitem__(self, predictor_id: str) -> None:
+        from dataclasses import replace
+
+        from thomas_env.predictor import registry
+
+        spec = self._spec(predictor_id)
+        if spec is not None and spec.trainer is not None:
+            registry[predictor_id] = replace(spec, trainer=None)
+        elif predictor_id in self.extra:
+            del self.extra[predictor_id]
+        else:
+            raise KeyError(predictor_id)
+
+    def __iter__(self):
+        from thomas_env.predictor import predictor_specs
+
+        ids = [s.id for s in predictor_specs() if s.trainer is not None]
+        return iter(ids + [k for k in sorted(self.extra) if k not in ids])
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+    def __repr__(self) -> str:
+        return f"TrainerTable({dict(self)!r})"
+
+
+#: predictor id -> trainer entry point "module:function" (read from the predictor registry)
+TRAINERS = TrainerTable()
 
 
 def register_trainer(predictor_id: str, entry_point: str, *, override: bool = False) -> None:
-    """Bind ``predictor_id`` to a trainer ``"module:function"`` (see the module docstring)."""
+    """Bind ``predictor_id`` to a trainer ``"module:function"`` (see the module docstring):
+    the ``trainer`` of its :class:`~thomas_env.predictor.PredictorSpec` when it is a
+    registered predictor, else an entry of :attr:`TrainerTable.extra`. Plugins can instead
+    pass ``trainer=`` to :func:`thomas_env.register_predictor`."""
     if ":" not in entry_point:
         raise ConfigError(f"trainer entry point {entry_point!r} must be 'module:function'")
     old = TRAINERS.get(predictor_id)
@@ -74,10 +154,69 @@ def _load(data: str | None, split: str, max_scenes: int | None) -> list:
     return list(load_scenes(path, split=split, max_cases=max_scenes))
 
 
+def _takes(fn, name: str) -> bool:
+    """Whether ``fn`` accepts the keyword ``name`` (by name or through ``**kwargs``)."""
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
+
+
+def _rank() -> int:
+    """This process's rank under torchrun (0 otherwise)."""
+    try:
+        return int(os.environ.get("RANK", "0") or 0)
+    except ValueError:
+        return 0
+
+
+def _model_config(text: str | None) -> dict | None:
+    """``--model-config``: a JSON object, or the path of a JSON file holding one."""
+    if text is None:
+        return None
+    src = "--model-config"
+    raw = text
+    if not text.lstrip().startswith("{"):
+        p = Path(text)
+        if not p.is_file():
+            raise ConfigError(f"--model-config {text!r}: neither a JSON object nor a file")
+        src, raw = str(p), p.read_text()
+    try:
+        obj = json.loads(raw)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{src}: not valid JSON ({e.msg} at line {e.lineno} column "
+                          f"{e.colno})") from None
+    if not isinstance(obj, dict):
+        raise ConfigError(f"{src}: must be a JSON object of config fields, got "
+                          f"{type(obj).__name__}")
+    return obj
+
+
+def cache_feature_config(predictor_id: str):
+    """The feature config a cache for ``predictor_id`` holds: its trainer module's
+    ``feature_config(predictor_id)``.
+
+    Raises:
+        ConfigError: no trainer, or a trainer without feature caches (it builds its own
+            samples, e.g. ``thomas-conditional-v0``).
+    """
+    ep = TRAINERS.get(predictor_id)
+    get_trainer(predictor_id)  # names the known ids when there is none
+    mod = importlib.import_module(ep.partition(":")[0])
+    fn = getattr(mod, "feature_config", None)
+    if fn is None:
+        raise ConfigError(f"{predictor_id}: its trainer builds its own training samples and "
+                          "cannot use a feature cache; train it from scenes (--data)")
+    return fn(predictor_id)
+
+
 def register(app: typer.Typer) -> None:
     @app.command("train")
     def train(
-        predictor: str = typer.Option(..., "--predictor", help="Predictor id to train, e.g. "
+        predictor: str = typer.Option(..., "--predictor", "-p", help="Predictor id to train, e.g. "
                                       "thomas-v0."),
         data: str = typer.Option(None, "--data", help="Training data (INTERACTION v1.2 layout, "
                                  "case/track files, generated); omit for the bundled data."),
@@ -98,45 +237,129 @@ def register(app: typer.Typer) -> None:
                                            "this many scenes (evenly spaced)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON summary on stdout."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+        device: str = device_option(what="training"),
+        precision: str = precision_option(),
+        accumulate: int = typer.Option(
+            1, "--accumulate", help="Micro-batches per optimisation step (gradient "
+            "accumulation): global batch = batch size x processes x this."),
+        workers: int = typer.Option(
+            0, "--workers", help="DataLoader worker processes building the training samples "
+            "(0: in the training process)."),
+        cache: Path = typer.Option(
+            None, "--cache", help="Train from this feature cache (thomas-env preprocess) "
+            "instead of --data."),
+        init: Path = typer.Option(
+            None, "--init", help="Start from this checkpoint's weights (shipped or trained) "
+            "with a fresh optimizer and schedule (fine-tuning)."),
+        model_config: str = typer.Option(
+            None, "--model-config", help="Model config changes as a JSON object or file, "
+            "e.g. '{\"encoder\": {\"hidden\": 64}}'."),
     ) -> None:
         """Train PREDICTOR on --data (progress and per-epoch validation on stderr)."""
         fn = get_trainer(predictor)
         if epochs is not None and epochs < 1:
             raise ConfigError(f"--epochs must be >= 1, got {epochs}")
-        scenes = _load(data, split, max_scenes)
-        if not scenes:
+        if accumulate < 1:
+            raise ConfigError(f"--accumulate must be >= 1, got {accumulate}")
+        if workers < 0:
+            raise ConfigError(f"--workers must be >= 0, got {workers}")
+        if resume is not None and init is not None:
+            raise ConfigError("--init starts a new run from a checkpoint's weights, --resume "
+                              "continues one: give one of them")
+        if init is not None and not init.is_file():
+            raise ConfigError(f"--init {init}: no such checkpoint file")
+        overrides = _model_config(model_config)
+        from predictors.common.device import check_precision, resolve_device
+
+        dev = resolve_device(device)
+        prec = check_precision(precision, dev)
+        main_rank = _rank() == 0
+
+        def note(msg: str) -> None:
+            if main_rank:
+                print(msg, file=sys.stderr, flush=True)
+
+        if cache is not None:
+            if data is not None:
+                raise ConfigError("--cache replaces --data: give one of them (the cache "
+                                  "records the data it was built from)")
+            from predictors.common.cache import FeatureCache
+
+            scenes = FeatureCache(cache, limit=max_scenes)
+            cache_feature_config(predictor)  # refuses trainers without feature caches
+            src = scenes.manifest.get("data")
+            data_for_val = None if src in (None, "bundled") else src
+            where = f"cache {cache}"
+        else:
+            scenes = _load(data, split, max_scenes)
+            data_for_val = data
+            where = f"{data or 'bundled'}, {split}"
+        if not len(scenes):
             raise ConfigError(f"no training scenes in {data or 'the bundled data'} "
                               f"(split {split!r})")
         val = []
         if not no_val:
             explicit = val_data is not None
             try:
-                val = _load(val_data if explicit else data, val_split, None)
+                val = _load(val_data if explicit else data_for_val, val_split, None)
             except DataError as e:
                 if explicit:
                     raise
-                print(f"note: no validation data ({e}); training without validation",
-                      file=sys.stderr)
+                note(f"note: no validation data ({e}); training without validation")
         n_val = len(val) if max_val_scenes is None else min(len(val), max_val_scenes)
-        print(f"training {predictor} on {len(scenes)} scenes ({data or 'bundled'}, {split}); "
-              f"validation on {n_val}", file=sys.stderr, flush=True)
-        opts = [("--predictor", predictor), ("--data", data), ("--split", split),
-                ("--epochs", epochs), ("--out", out), ("--resume", resume), ("--seed", seed),
+        note(f"training {predictor} on {len(scenes)} scenes ({where}); validation on {n_val}")
+        opts = [("--predictor", predictor), ("--data", data), ("--cache", cache),
+                ("--split", split), ("--epochs", epochs), ("--out", out),
+                ("--resume", resume), ("--init", init), ("--seed", seed),
                 ("--val-data", val_data), ("--batch-size", batch_size),
-                ("--threads", threads), ("--max-scenes", max_scenes)]
+                ("--threads", threads), ("--max-scenes", max_scenes),
+                ("--device", device), ("--precision", precision),
+                ("--accumulate", accumulate if accumulate != 1 else None),
+                ("--workers", workers or None), ("--model-config", model_config)]
         command = " ".join(["thomas-env", "train"] + [
             f"{k} {shlex.quote(str(v))}" for k, v in opts if v is not None])
         if no_val:
             command += " --no-val"
         meta = {"command": command, "data": str(data or "bundled"), "split": split}
+        if cache is not None:
+            meta.update({"cache": str(cache), "data": str(scenes.manifest.get("data")),
+                         "split": str(scenes.manifest.get("split"))})
         kwargs = {"val_scenes": val, "epochs": epochs, "out": out, "resume": resume,
                   "seed": seed, "batch_size": batch_size, "threads": threads,
                   "progress": not quiet, "meta": meta}
         if max_val_scenes is not None:
             kwargs["val_max_scenes"] = max_val_scenes
+        if overrides:
+            kwargs["config_overrides"] = overrides
+        if init is not None and _takes(fn, "init"):
+            # the trainer then also adopts the checkpoint's model config (not only its weights)
+            kwargs["init"] = str(init)
         kwargs = {k: v for k, v in kwargs.items()
                   if not (k in ("epochs", "batch_size") and v is None)}
-        summary = fn(scenes, **kwargs)
+        from predictors.common import training as tr
+
+        calls_before = tr.FIT_CALLS[0]
+        try:
+            with tr.training_runtime(device=str(dev), precision=prec, accumulate=accumulate,
+                                     workers=workers,
+                                     init=None if init is None else str(init)):
+                summary = fn(scenes, **kwargs)
+        except TypeError as e:
+            if "config_overrides" in str(e):
+                raise ConfigError(f"--model-config: the trainer of {predictor} takes no "
+                                  "config changes") from None
+            raise
+        if tr.FIT_CALLS[0] == calls_before and (
+                dev.type != "cpu" or prec != "32" or accumulate != 1 or workers
+                or init is not None or cache is not None):
+            raise ConfigError(f"the trainer of {predictor} does not train with "
+                              "predictors.common.training.fit: --device/--precision/"
+                              "--accumulate/--workers/--init/--cache do not reach it")
+        summary = {**summary, "device": str(dev), "precision": prec,
+                   "world_size": int(os.environ.get("WORLD_SIZE", "1") or 1),
+                   "accumulate": accumulate}
+        if not main_rank:
+            return
         if json_out:
             typer.echo(json.dumps(summary, default=_jsonable))
         else:

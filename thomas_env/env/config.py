@@ -434,6 +434,13 @@ class EnvConfig:
             (:func:`thomas_env.threads.apply_threads`) when the env is built with a predictor;
             None (or 0) = :func:`thomas_env.threads.default_threads` (on a 2-core machine: 1).
             Only learned (torch) predictors use it.
+        predictor_device: torch device of the env's predictor (``"auto"``: CUDA when
+            available, ``"cpu"``, ``"cuda"``, ``"cuda:N"``), applied by its ``to_device``
+            when the env is built (:func:`thomas_env.predictor.place_predictor`); None leaves
+            it where it is (the CPU). CUDA where there is none is a ConfigError. Predictors
+            without a model (the kinematic baselines) stay on the CPU.
+        predictor_precision: ``"32"`` or ``"bf16-mixed"`` for the env's predictor (None: its
+            own, 32).
         dynamics, idm, observation, reward, scoring: component configs.
     """
 
@@ -444,6 +451,8 @@ class EnvConfig:
     max_steps: int | None = None
     shuffle: bool = False
     threads: int | None = None
+    predictor_device: str | None = None
+    predictor_precision: str | None = None
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     idm: IDMConfig = field(default_factory=IDMConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)

@@ -74,6 +74,7 @@ from thomas_env.predictor import (
     Predictor,
     checked_predict_batch,
     make_predictor,
+    place_predictor,
     predictor_from_function,
 )
 from thomas_env.threads import apply_threads, resolve_threads
@@ -238,7 +239,9 @@ class ThomasParallelEnv(ParallelEnv):
         self.scenes = resolve_scenes(scenes, split)
         if predictor is not None:  # torch threads before a learned predictor is built or used
             apply_threads(resolve_threads(self.config.threads))
-        self.predictor = resolve_predictor(predictor)
+        self.predictor = place_predictor(resolve_predictor(predictor),
+                                         self.config.predictor_device,
+                                         self.config.predictor_precision)
         if self.config.background == "predictor" and self.predictor is None:
             raise ConfigError("background='predictor' needs a predictor (the background "
                               "follows its most probable joint mode)")

@@ -10,6 +10,10 @@ the paper does:
   recombination), objective (marginal / joint), for the ablations of section 4.3 and the
   appendix's collision-aware sampling.
 
+The published rows carry the paper's labels and numbers; which predictors a table holds is read
+from the predictor registry (the ``tables`` of each :class:`~thomas_env.predictor.PredictorSpec`,
+:func:`table_rows`): a plugin registered with ``tables=("table1",)`` gets a row of its own.
+
 Columns, as the paper names them: marginal mADE, mFDE, MR (``minADE``, ``minFDE``, ``MR``);
 joint mFDE, MR, SCR, cMR (``minSFDE``, ``SMR``, ``SCR``, ``cSMR``), then the collision kernel
 used for SCR/cMR, the cases scored and the inference time per scene. Markdown tables print
@@ -36,7 +40,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -111,20 +115,36 @@ TABLE2: tuple[PaperRow, ...] = (
              _paper(0.31, 0.60, 8.2, 0.76, 11.8, 2.4, 12.7)),
 )
 
-#: entry points of the table predictors, registered by :func:`run_benchmark` when the
-#: registry does not already know them (the built-in list normally does)
-PAPER_ENTRY_POINTS: dict[str, str] = {
-    "thomas-v0": "predictors.thomas:ThomasPredictor",
-    "thomas-marginal-v0": "predictors.thomas:ThomasMarginalPredictor",
-    "ilvm-v0": "predictors.ilvm:ILVMPredictor",
-    "scene-transformer-v0": "predictors.scene_transformer:SceneTransformerPredictor",
-    "scalar-marginal-v0": "predictors.ablations.predictor:ScalarMarginalPredictor",
-    "scalar-joint-v0": "predictors.ablations.predictor:ScalarJointPredictor",
-    "heatmap-learned-marginal-v0":
-        "predictors.ablations.predictor:HeatmapLearnedMarginalPredictor",
-    "heatmap-learned-joint-v0": "predictors.ablations.predictor:HeatmapLearnedJointPredictor",
-    "thomas-collision-aware-v0": "predictors.ablations.predictor:CollisionAwarePredictor",
-}
+#: the published rows of each paper table, by the names a predictor's ``tables`` uses
+PUBLISHED_ROWS: dict[str, tuple[PaperRow, ...]] = {"table1": TABLE1, "table2": TABLE2}
+
+
+class _TableEntryPoints(Mapping):
+    """id -> entry point of every registered predictor whose spec names a paper table: a
+    live view of the predictor registry (``tables`` of
+    :class:`~thomas_env.predictor.PredictorSpec`), kept under its old name."""
+
+    def _table(self) -> dict:
+        from thomas_env.predictor import predictor_specs
+
+        _ensure_registered()
+        return {s.id: s.entry_point for s in predictor_specs() if s.tables}
+
+    def __getitem__(self, pid: str):
+        return self._table()[pid]
+
+    def __iter__(self):
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+    def __repr__(self) -> str:
+        return f"PAPER_ENTRY_POINTS({self._table()!r})"
+
+
+#: entry points of the table predictors (a view of the registry, see :func:`table_rows`)
+PAPER_ENTRY_POINTS: Mapping[str, str] = _TableEntryPoints()
 
 #: default last-level refinement counts N2 of the sweep (the paper's 2..128, thinned)
 DEFAULT_SWEEP = (4, 16, 64, 128)
@@ -328,21 +348,40 @@ def write_report(report: dict, out_dir: str | Path, *, plotter=None) -> dict[str
 # ---------------------------------------------------------------------------- running
 
 
+def table_rows(table: str) -> tuple[PaperRow, ...]:
+    """The rows of paper table ``table`` (``"table1"`` or ``"table2"``): its published rows
+    (:data:`TABLE1` / :data:`TABLE2`, in the paper's order, with the paper's numbers), then a
+    row for every other registered predictor whose spec names the table
+    (``register_predictor(..., tables=[table])``; no published numbers), by id."""
+    from thomas_env.predictor import predictor_specs
+
+    if table not in PUBLISHED_ROWS:
+        raise ConfigError(f"unknown paper table {table!r}; known: {sorted(PUBLISHED_ROWS)}")
+    _ensure_registered()
+    rows = list(PUBLISHED_ROWS[table])
+    named = {r.predictor for r in rows}
+    rows += [PaperRow(s.id, s.description or s.id, note="registered predictor: no published "
+                      "numbers") for s in predictor_specs()
+             if table in s.tables and s.id not in named]
+    return tuple(rows)
+
+
 def table_predictors() -> list[str]:
-    """Ids named in Table 1 and Table 2, in table order, without repeats."""
+    """Ids named in Table 1 and Table 2 (:func:`table_rows`), in table order, without
+    repeats."""
     seen: list[str] = []
-    for row in TABLE1 + TABLE2:
+    for row in table_rows("table1") + table_rows("table2"):
         if row.predictor not in seen:
             seen.append(row.predictor)
     return seen
 
 
 def _ensure_registered() -> None:
-    from thomas_env.predictor import register_predictor, registry
+    """The built-ins back in the registry if a caller removed any (each table predictor is
+    one)."""
+    from thomas_env.predictor import register_builtins
 
-    for pid, ep in PAPER_ENTRY_POINTS.items():
-        if pid not in registry:
-            register_predictor(pid, ep, description="THOMAS paper table predictor")
+    register_builtins()
 
 
 def benchmark_predictors(ids: Sequence[str] | None = None) -> tuple[list, list[dict]]:
@@ -372,7 +411,8 @@ def _finite(x: float) -> float | None:
 
 def run_sweep(scenes: Sequence, *, values: Sequence[int] = DEFAULT_SWEEP, k: int = 6,
               batch_size: int = 16, predictor: str = SWEEP_PREDICTOR,
-              progress: bool = False, threads: int | None = None) -> dict:
+              progress: bool = False, threads: int | None = None,
+              device: str | None = None, precision: str | None = None) -> dict:
     """MR_k and ms per scene of ``predictor`` with the last refinement count set to each N.
 
     Every value is timed on the same cases with the same batch size, one after the other in
@@ -382,7 +422,7 @@ def run_sweep(scenes: Sequence, *, values: Sequence[int] = DEFAULT_SWEEP, k: int
     the predictor cannot be loaded.
     """
     from thomas_env.evaluation.runner import evaluate
-    from thomas_env.predictor import make_predictor
+    from thomas_env.predictor import make_predictor, place_predictor
 
     _ensure_registered()
     try:
@@ -404,6 +444,7 @@ def run_sweep(scenes: Sequence, *, values: Sequence[int] = DEFAULT_SWEEP, k: int
             p = make_predictor(predictor, refine=refine)
         except (ThomasEnvError, TypeError) as e:
             return {"skipped": f"{predictor} does not take refine=: {e}"}
+        p = place_predictor(p, device, precision)
         p.name = f"{predictor}[N={n}]"
         evaluate([p], scenes[:batch_size], k=k, batch_size=batch_size, progress=False,
                  metrics=("MR",), threads=threads)  # warm-up, not timed
@@ -496,6 +537,8 @@ def run_benchmark(
     resume: bool = False,
     force: bool = False,
     real_check: bool = True,
+    device: str | None = None,
+    precision: str | None = None,
 ) -> dict:
     """Evaluate every built-in predictor and lay the results out as the paper's tables.
 
@@ -526,6 +569,8 @@ def run_benchmark(
             beside the split as ``real_check``.
         resume, force: continue (or restart) the unfinished run in ``out`` (the evaluation's
             cases stream to ``out/run/``; the N sweep is rerun).
+        device, precision: torch device and precision of the learned predictors
+            (:func:`~thomas_env.evaluation.runner.evaluate`; None: where they are, the CPU).
         plotter: ``plotter(report, out) -> {kind: path}`` writing the plots into ``out``;
             the CLI passes :func:`thomas_env.viz.plots.write_benchmark_plots` (grouped bars of
             the joint metrics, MR_6 against ms for the N sweep). None: no plots.
@@ -584,7 +629,8 @@ def run_benchmark(
     result = evaluate(preds, scenes, k=k, collision=collision, batch_size=batch_size,
                       workers=workers, progress=progress, threads=threads,
                       settings={"data": where, "split": split}, backend=backend,
-                      address=address, out_dir=out, resume=resume, force=force)
+                      address=address, out_dir=out, resume=resume, force=force,
+                      device=device, precision=precision)
     rows = result.rows()
     kernel = result.kernel
 
@@ -593,7 +639,8 @@ def run_benchmark(
         sub = spread_subset(scenes, sweep_cases)
         note(f"N sweep of {SWEEP_PREDICTOR}: N in {list(sweep)} on {len(sub)} case(s)")
         sweep_res = run_sweep(sub, values=sweep, k=k, batch_size=min(batch_size, 16),
-                              progress=progress, threads=threads)
+                              progress=progress, threads=threads, device=device,
+                              precision=precision)
         if "skipped" in sweep_res:
             note(f"N sweep skipped: {sweep_res['skipped']}")
     else:
@@ -608,13 +655,15 @@ def run_benchmark(
         "results": rows,
         "by_scenario": result.scenario_rows(),
         "real_check": real,
-        "table1": build_table(TABLE1, rows, kernel=kernel,
+        "table1": build_table(table_rows("table1"), rows, kernel=kernel,
                               title="Table 1: comparison with the state of the art"),
-        "table2": build_table(TABLE2, rows, kernel=kernel, title="Table 2: ablations"),
+        "table2": build_table(table_rows("table2"), rows, kernel=kernel,
+                              title="Table 2: ablations"),
         "n_sweep": sweep_res,
         "skipped": skipped,
         "kernel": kernel,
         "settings": dict(result.settings),
+        "device": result.settings.get("device", "cpu"),
         "units": {"distances": "m", "rates": "fraction", "ms_per_scene": "ms",
                   "paper": "distances m, rates %"},
     }

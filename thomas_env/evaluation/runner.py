@@ -62,6 +62,7 @@ from thomas_env.predictor import (
     call_predictor,
     check_predictions,
     make_predictor,
+    place_predictor,
 )
 from thomas_env.threads import apply_threads, resolve_threads
 
@@ -257,6 +258,8 @@ def evaluate(
     out_dir: str | Path | None = None,
     resume: bool = False,
     force: bool = False,
+    device: str | None = None,
+    precision: str | None = None,
 ) -> EvaluationResult:
     """Score every predictor at the last history step of every scene.
 
@@ -292,6 +295,12 @@ def evaluate(
         resume: continue the unfinished run in ``out_dir`` (its configuration must match):
             finished cases are read back, only the others are computed.
         force: start over even if ``out_dir`` holds an unfinished run.
+        device: run every predictor that has a model on this torch device (``"cpu"``,
+            ``"cuda"``, ``"cuda:N"``, ``"auto"``), by calling its ``to_device(device,
+            precision)``; None leaves each where it is (the CPU unless made otherwise).
+            Predictors without ``to_device`` (the kinematic baselines) run on the CPU and are
+            reported so in ``settings["devices"]``.
+        precision: ``"32"`` or ``"bf16-mixed"`` with ``device``.
         threads: torch threads per process (this one, or each worker); None:
             :func:`thomas_env.threads.default_threads` for ``workers`` processes (1 on a 2-core
             machine), so that workers never oversubscribe the cores.
@@ -346,7 +355,7 @@ def evaluate(
             f"future_steps={future_steps} is longer than the logged future of every case "
             f"(at most {longest} steps after the current step): nothing to score; use "
             f"future_steps <= {longest}")
-    named = _named([_resolve(p) for p in predictors])
+    named = _named([place_predictor(_resolve(p), device, precision) for p in predictors])
     chunks = [scenes[i : i + batch_size] for i in range(0, len(scenes), batch_size)]
     keys = [f"{i}|{sc.scene_id}" for i, sc in enumerate(scenes)]
     chunk_keys = [keys[i : i + batch_size] for i in range(0, len(scenes), batch_size)]
@@ -413,7 +422,9 @@ def evaluate(
     info = asdict(config)
     info["metrics"] = list(results[0].values)
     info.update({"scenes": len(scenes), "workers": workers, "backend": backend,
-                 "threads": threads, "cases_with_short_future": short})
+                 "threads": threads, "cases_with_short_future": short,
+                 "device": "cpu" if device is None else str(device),
+                 "devices": {n: str(getattr(p, "device", "cpu")) for n, p in named}})
     if store is not None:
         info["resumed_cases"] = sum(len(store.finished(i)) for i in range(len(named))) - sum(
             len(chunks[ci]) for (_, ci) in jobs)

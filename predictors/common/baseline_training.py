@@ -6,9 +6,9 @@ Adam, lr 1e-3 halved at 3/16, 6/16, 9/16 and 13/16 of the run, batches of 16 sce
 predicted agents per training scene, a random reference agent, 16 epochs by default), so that
 a comparison at equal ``--epochs`` is a comparison at equal data and schedule.
 
-Trainer ids (:data:`TRAINER_ENTRY_POINTS`) follow the signature of
-:mod:`thomas_env.commands.train`; :func:`register_trainers` adds them to that command's
-registry.
+The trainers follow the signature of :mod:`thomas_env.commands.train`; which predictor each
+one trains is declared in the predictor registry (the ``trainer`` of each spec in
+:data:`thomas_env.predictor.BUILTINS`), so this package never imports the CLI.
 """
 
 from __future__ import annotations
@@ -20,31 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from predictors.ablations.endpoint import config_to_dict
 from predictors.common.checkpoint import read_checkpoint, save_checkpoint
+from predictors.common.endpoint import config_to_dict
 from predictors.common.features import training_features
 from predictors.common.fields import config_from_dict
 from predictors.common.training import TrainConfig, fit
 from thomas_env.datatypes import Scene
 from thomas_env.errors import CheckpointError
-
-#: predictor id -> trainer "module:function" (the form ``thomas_env.commands.train`` takes)
-TRAINER_ENTRY_POINTS: dict[str, str] = {
-    "ilvm-v0": "predictors.ilvm.train:train",
-    "scene-transformer-v0": "predictors.scene_transformer.train:train",
-    "scalar-marginal-v0": "predictors.ablations.train:train_scalar_marginal",
-    "scalar-joint-v0": "predictors.ablations.train:train_scalar_joint",
-    "heatmap-learned-marginal-v0": "predictors.ablations.train:train_learned_marginal",
-    "heatmap-learned-joint-v0": "predictors.ablations.train:train_learned_joint",
-}
-
-
-def register_trainers() -> None:
-    """Add :data:`TRAINER_ENTRY_POINTS` to ``thomas-env train``'s registry (idempotent)."""
-    from thomas_env.commands.train import register_trainer
-
-    for pid, ep in TRAINER_ENTRY_POINTS.items():
-        register_trainer(pid, ep)
 
 
 def train_baseline(

@@ -1,0 +1,19 @@
+"""Command-line options shared by several commands (one definition, one help text)."""
+
+from __future__ import annotations
+
+import typer
+
+
+def device_option(default: str | None = "auto", what: str = "the learned predictors"):
+    """``--device auto|cpu|cuda|cuda:N`` (:mod:`predictors.common.device` resolves it)."""
+    return typer.Option(
+        default, "--device",
+        help=f"Torch device of {what}: auto (CUDA when available, else the CPU), cpu, cuda "
+             "or cuda:N (under torchrun, cuda is cuda:LOCAL_RANK).")
+
+
+def precision_option(default: str | None = "32"):
+    """``--precision 32|bf16-mixed``."""
+    return typer.Option(default, "--precision",
+                        help="32 or bf16-mixed (bfloat16 autocast; GPUs of Ampere or newer).")
