@@ -310,8 +310,8 @@ class _Loader:
 
     def load_dir(self, p: Path) -> None:
         parquets = sorted(p.glob("scenario_*.parquet"))
-        # an INTERACTION root's split folder wins over Argoverse 2 scenarios further down (the
-        # bundled data holds both: scenarios/data/real/av2 beside val/)
+        # an INTERACTION root's split folder wins over Argoverse 2 scenarios further down (a
+        # folder may hold both, e.g. Argoverse 2 scenarios in a sub-folder beside val/)
         split_dir = self.split_folder(p) if self.fmt in ("auto", "interaction") else None
         if not parquets and split_dir is None and self.fmt in ("auto", "av2"):
             parquets = sorted(p.rglob("scenario_*.parquet"))
