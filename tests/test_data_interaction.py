@@ -7,10 +7,10 @@ import pytest
 
 from thomas_env.data import LoadReport, load_dataset, load_scenes
 from thomas_env.data.interaction import (
-    estimate_yaw,
     read_case_file,
     read_track_files,
     write_case_file,
+    yaw_from_velocity,
 )
 from thomas_env.data.osm import write_osm
 from thomas_env.testing.synthetic import straight_lanes, synthetic_scene
@@ -145,7 +145,7 @@ def test_case_file_round_trip(tmp_path):
         # the pedestrian's yaw is estimated from the (written) velocity
         np.testing.assert_allclose(
             b.trajectory.yaw[~hv],
-            estimate_yaw(b.trajectory.vx[~hv], b.trajectory.vy[~hv], b.trajectory.valid[~hv]),
+            yaw_from_velocity(b.trajectory.vx[~hv], b.trajectory.vy[~hv], b.trajectory.valid[~hv]),
         )
         np.testing.assert_array_equal(b.agents.size_valid, s.agents.size_valid)
         np.testing.assert_array_equal(b.agents.heading_valid, s.agents.heading_valid)
@@ -200,11 +200,11 @@ def test_estimate_yaw_holds_below_min_speed():
     vx = np.array([[0.0, 0.1, 1.0, 0.0, 0.05, -1.0]])
     vy = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
     valid = np.ones_like(vx, dtype=bool)
-    yaw = estimate_yaw(vx, vy, valid)
+    yaw = yaw_from_velocity(vx, vy, valid)
     # before the first move: the first estimate; below 0.2 m/s: the last one held
     np.testing.assert_allclose(yaw[0], [np.pi / 4] * 5 + [np.pi])
-    assert np.all(estimate_yaw(vx * 0, vy * 0, valid) == 0)
-    yaw = estimate_yaw(vx, vy, np.array([[True, True, True, False, True, True]]))
+    assert np.all(yaw_from_velocity(vx * 0, vy * 0, valid) == 0)
+    yaw = yaw_from_velocity(vx, vy, np.array([[True, True, True, False, True, True]]))
     assert yaw[0, 3] == 0.0
 
 

@@ -156,7 +156,7 @@ def _canonical_types(raw: np.ndarray, path: Path, report: LoadReport | None) -> 
     return low.astype("<U24")
 
 
-def estimate_yaw(vx: np.ndarray, vy: np.ndarray, valid: np.ndarray,
+def yaw_from_velocity(vx: np.ndarray, vy: np.ndarray, valid: np.ndarray,
                  min_speed: float = YAW_MIN_SPEED) -> np.ndarray:
     """Headings from velocities for agents without ``psi_rad``.
 
@@ -565,7 +565,7 @@ def _grid(tr: _Tracks, col: np.ndarray, num_steps: int) -> dict[str, np.ndarray]
     yaw = out.pop("psi")
     est = ~tr.heading_valid
     if est.any():
-        yaw[est] = estimate_yaw(out["vx"][est], out["vy"][est], valid[est])
+        yaw[est] = yaw_from_velocity(out["vx"][est], out["vy"][est], valid[est])
     out["yaw"] = yaw
     return out
 
@@ -860,7 +860,7 @@ def read_track_files(
 
 def _row_yaw(tr: _Tracks) -> np.ndarray:
     """(R,) heading [rad] of each row: ``psi`` for tracks with headings, else the
-    :func:`estimate_yaw` rule run over the track's rows (rows of a track are contiguous and in
+    :func:`yaw_from_velocity` rule run over the track's rows (rows of a track are contiguous and in
     frame order, so this is the estimate over the whole track)."""
     yaw = tr.psi.astype(np.float64, copy=True)
     est_row = ~tr.heading_valid[tr.g]

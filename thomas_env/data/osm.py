@@ -262,7 +262,7 @@ def _resample_batch(polys: list[np.ndarray], num: int) -> np.ndarray:
     return out
 
 
-def centerlines_from_bounds(lefts: list[np.ndarray], rights: list[np.ndarray],
+def lanelet_centerlines(lefts: list[np.ndarray], rights: list[np.ndarray],
                             num: int = 10) -> np.ndarray:
     """(M, num, 2) centerlines, the batched twin of
     :func:`~thomas_env.geometry.frames.centerline_from_bounds` (same rule: both bounds resampled
@@ -860,7 +860,7 @@ def read_osm(
         a = np.asarray(sorted(p), dtype=np.int64).reshape(-1, 2)
         return np.ascontiguousarray(a)
 
-    centerlines = centerlines_from_bounds(lefts, rights, num_points)
+    centerlines = lanelet_centerlines(lefts, rights, num_points)
     left_pairs = pairs(left_n)
     graph = LaneGraph(
         ids=np.asarray(ids, dtype=np.int64),

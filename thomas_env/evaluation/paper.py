@@ -41,7 +41,7 @@ import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from thomas_env.data import spread_subset
@@ -676,7 +676,3 @@ def run_benchmark(
             note(f"wrote {kind}: {p}")
     return report
 
-
-def rows_asdict(rows: Sequence[PaperRow]) -> list[dict]:
-    """The row definitions as plain dicts (for documentation and JSON)."""
-    return [asdict(r) for r in rows]
