@@ -65,6 +65,13 @@ def default_data_dir() -> Path:
     return Path(__file__).resolve().parent / "data"
 
 
+def real_check_dir() -> Path:
+    """The real Argoverse 2 scenario shipped with the package (``real/av2``, kept out of the
+    bundled default data folder so that it never mixes with the generated splits; CC BY-NC-SA
+    4.0, non-commercial use only: see the ``LICENSE.md`` beside it)."""
+    return Path(__file__).resolve().parent / "real" / "av2"
+
+
 def list_scenarios() -> list[str]:
     """Scenario ids, in :data:`SCENARIOS` order."""
     return list(SCENARIOS)

@@ -114,3 +114,15 @@ def test_a_planted_cycle_is_found(tmp_path):
     (pkg / "c.py").write_text("import thomas_env.a\n")
     found = cycles(import_graph(tmp_path, ("thomas_env",)))
     assert found == [["thomas_env.a", "thomas_env.sub.b"]]
+
+
+def test_the_library_never_imports_the_plugin_packages():
+    """Arrows go one way: only the command line (``thomas_env.commands``, ``thomas_env.cli``)
+    may import ``predictors`` or ``scenarios``; the library finds the bundled data through the
+    ``thomas_env.data`` entry points and predictors through the registry."""
+    graph = import_graph(REPO)
+    up = {m: sorted(t for t in targets if t.split(".")[0] in ("predictors", "scenarios"))
+          for m, targets in graph.items()
+          if m.startswith("thomas_env") and not m.startswith(("thomas_env.commands",
+                                                               "thomas_env.cli"))}
+    assert {m: t for m, t in up.items() if t} == {}

@@ -92,18 +92,37 @@ def spread_subset(scenes, n: int) -> list[Scene]:
     return [scenes[i] for i in idx]
 
 
-def default_data_dir() -> Path:
-    """The bundled default data (``scenarios.default_data_dir()``)."""
-    try:
-        import scenarios
+#: entry-point group through which a package registers the bundled data folders
+#: (``default``: the generated default data; ``real_check``: the real-traffic check)
+DATA_ENTRY_POINT_GROUP = "thomas_env.data"
 
-        fn = scenarios.default_data_dir
+
+def registered_data_dir(name: str) -> Path:
+    """The data folder registered as ``name`` in the :data:`DATA_ENTRY_POINT_GROUP` entry-point
+    group (this project's ``pyproject.toml`` registers the ``scenarios`` package's folders), so
+    that the data layer finds the bundled data without importing the package that holds it.
+
+    Raises:
+        DataError: nothing registered under ``name`` (the package is not installed), or the
+            registered function fails.
+    """
+    from importlib import metadata
+
+    eps = [ep for ep in metadata.entry_points(group=DATA_ENTRY_POINT_GROUP) if ep.name == name]
+    if not eps:
+        raise DataError(f"no data folder {name!r} is registered (entry-point group "
+                        f"{DATA_ENTRY_POINT_GROUP!r}; install the package with pip install -e .)"
+                        "; pass a path", field="path")
+    try:
+        return Path(eps[0].load()())
     except (ImportError, AttributeError) as e:
-        raise DataError(
-            "the bundled default data is not available (scenarios.default_data_dir() is "
-            "missing); pass a path", field="path",
-        ) from e
-    return Path(fn())
+        raise DataError(f"the registered data folder {name!r} ({eps[0].value}) cannot be "
+                        f"loaded: {e}; pass a path", field="path") from e
+
+
+def default_data_dir() -> Path:
+    """The bundled default data (registered as ``default``: ``scenarios.default_data_dir()``)."""
+    return registered_data_dir("default")
 
 
 def load_scenes(

@@ -90,12 +90,12 @@ def sliding_windows(scene: Scene, *, history: int = 10, future: int = 30, stride
 
 
 def real_check_dir() -> Path:
-    """The real Argoverse 2 scenario shipped with the package (``scenarios/real/av2``, kept
-    out of the bundled default data folder so that it never mixes with the generated splits;
-    CC BY-NC-SA 4.0, non-commercial use only: see the ``LICENSE.md`` beside it)."""
-    import scenarios
+    """The real Argoverse 2 scenario shipped with the package (registered as ``real_check``:
+    ``scenarios.real_check_dir()``; CC BY-NC-SA 4.0, non-commercial use only: see the
+    ``LICENSE.md`` beside it)."""
+    from thomas_env.data import registered_data_dir
 
-    return Path(scenarios.__file__).resolve().parent / "real" / "av2"
+    return registered_data_dir("real_check")
 
 
 def real_check_scenes(history: int = 10, future: int = 30, stride: int = 10) -> list[Scene]:
