@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -47,6 +48,7 @@ from thomas_env.env.config import EnvConfig
 from thomas_env.env.idm import find_leaders, idm_acceleration
 from thomas_env.env.paths import Paths, build_paths, point_at, project
 from thomas_env.errors import EnvError
+from thomas_env.geometry.collision import boxes_overlap
 from thomas_env.geometry.frames import resample_polyline, wrap_angle
 
 _STATICS: dict[tuple, tuple[Scene, SceneStatics]] = {}
@@ -77,6 +79,32 @@ class SceneStatics:
     centerlines: np.ndarray
     drivable: object
     snapshot_lanes: LaneGraph
+
+    # Derived quantities below are computed on first use and kept on this object (one per
+    # scene and config, see scene_statics), so every episode on the scene shares them.
+
+    @cached_property
+    def centerline_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, P) x and (M, P) y of :attr:`centerlines`, each contiguous."""
+        cl = self.centerlines
+        return np.ascontiguousarray(cl[..., 0]), np.ascontiguousarray(cl[..., 1])
+
+    @cached_property
+    def box_reach(self) -> np.ndarray:
+        """(A,) half diagonal of each footprint [m]: two boxes whose centres are farther
+        apart than the sum cannot overlap."""
+        return 0.5 * np.hypot(self.length, self.width)
+
+    def log_offroad(self, trajectory: Trajectory) -> np.ndarray:
+        """(A, T) bool, :func:`rewards.offroad` of every logged position of ``trajectory``
+        (the scene's log; computed on first use, as the same point test of each position)."""
+        got = self.__dict__.get("_log_offroad")
+        if got is None or got[0] is not trajectory:
+            a, t = trajectory.x.shape
+            xy = np.stack([trajectory.x.ravel(), trajectory.y.ravel()], -1)
+            got = (trajectory, rew.offroad(self.drivable, xy).reshape(a, t))
+            self.__dict__["_log_offroad"] = got
+        return got[1]
 
 
 def scene_statics(scene: Scene, config: EnvConfig) -> SceneStatics:
@@ -220,6 +248,48 @@ class State:
     def to_scene(self) -> Scene:
         """The global scene as simulated so far (the log's agents, lanes and provenance)."""
         return dataclasses.replace(self.scene, trajectory=self.trajectory())
+
+
+#: slack [m] of the bounding-circle test before the box-overlap test (far beyond the rounding
+#: error of the separating-axis test, far below the distances it prunes)
+_REACH_SLACK = 0.1
+
+
+def _collisions(statics: SceneStatics, rows: np.ndarray, xy: np.ndarray, yaw: np.ndarray,
+                valid: np.ndarray, *, log_xy: np.ndarray | None = None,
+                log_yaw: np.ndarray | None = None,
+                log_valid: np.ndarray | None = None) -> np.ndarray:
+    """:func:`rewards.collisions` of ``rows`` (same arguments, footprints from ``statics``),
+    with the box-overlap test run only on the pairs within reach.
+
+    Pairs whose centres are farther apart than the sum of the half diagonals (plus
+    ``_REACH_SLACK``) cannot overlap; the others go through the same elementwise
+    :func:`~thomas_env.geometry.collision.boxes_overlap` (and, for the hits, the same test of
+    the logged boxes), so the result is the same as testing every pair."""
+    rows = np.asarray(rows)
+    out = np.zeros(rows.size, bool)
+    if rows.size == 0:
+        return out
+    r = statics.box_reach
+    x, y = xy[:, 0], xy[:, 1]
+    dx = x[rows][:, None] - x[None, :]
+    dy = y[rows][:, None] - y[None, :]
+    lim = r[rows][:, None] + r[None, :] + _REACH_SLACK
+    near = ~(dx * dx + dy * dy >= lim * lim)  # (non-finite positions are kept)
+    near &= valid[None, :]
+    near[np.arange(rows.size), rows] = False
+    ci, j = np.nonzero(near)
+    if ci.size == 0:
+        return out
+    i = rows[ci]
+    ln, wd = statics.length, statics.width
+    hit = boxes_overlap(xy[i], yaw[i], ln[i], wd[i], xy[j], yaw[j], ln[j], wd[j])
+    if log_xy is not None and hit.any():
+        both = log_valid[i] & log_valid[j]
+        hit &= ~(boxes_overlap(log_xy[i], log_yaw[i], ln[i], wd[i],
+                               log_xy[j], log_yaw[j], ln[j], wd[j]) & both)
+    out[ci[hit]] = True
+    return out
 
 
 def _controlled_mask(scene: Scene, config: EnvConfig, present: np.ndarray) -> np.ndarray:
@@ -414,8 +484,10 @@ def step(state: State, actions: np.ndarray) -> State:
         route_offset[ei] = 0.0
     now = cont | enter
     valid[:, t1] = now
-    for arr in (x, y, yaw, vx, vy):
-        arr[~now, t1] = 0.0
+    gone = np.flatnonzero(~now)
+    if gone.size:
+        for arr in (x, y, yaw, vx, vy):
+            arr[gone, t1] = 0.0
 
     # events of controlled agents present at t1
     check = np.flatnonzero(cont & state.controlled)  # agents that acted (not just entered)
@@ -424,8 +496,8 @@ def step(state: State, actions: np.ndarray) -> State:
     if check.size:
         xy1 = np.stack([x[:, t1], y[:, t1]], -1)
         log_xy = np.stack([tr.x[:, t1], tr.y[:, t1]], -1)
-        collided[check] = rew.collisions(
-            check, xy1, yaw[:, t1], now, st.length, st.width,
+        collided[check] = _collisions(
+            st, check, xy1, yaw[:, t1], now,
             log_xy=log_xy if cfg.reward.ignore_logged_events else None,
             log_yaw=tr.yaw[:, t1], log_valid=tr.valid[:, t1],
         )
@@ -433,7 +505,7 @@ def step(state: State, actions: np.ndarray) -> State:
         if chk.size:
             off = rew.offroad(st.drivable, xy1[chk])
             if cfg.reward.ignore_logged_events and off.any():
-                off &= ~(rew.offroad(st.drivable, log_xy[chk]) & tr.valid[chk, t1])
+                off &= ~(st.log_offroad(tr)[chk, t1] & tr.valid[chk, t1])
             offroad[chk] = off
     rc = cfg.reward
     term = state.controlled & now & (
@@ -504,7 +576,7 @@ def _plan_step(state: State, bi: np.ndarray, x, y, yaw, vx, vy, speed, path_s) -
     all_xy[bi] = nxy
     all_yaw = state.yaw[:, t].copy()
     all_yaw[bi] = nk.yaw
-    hit = rew.collisions(bi, all_xy, all_yaw, present, st.length, st.width)
+    hit = _collisions(st, bi, all_xy, all_yaw, present)
     off = np.zeros(bi.size, bool)
     chk = st.offroad_checked[bi]
     if chk.any() and st.drivable is not None:
@@ -626,6 +698,27 @@ def scoring_scene(state: State) -> Scene:
     return dataclasses.replace(state.scene, trajectory=traj, tracks_to_predict=targets(state))
 
 
+def _scoring_window(state: State) -> Scene:
+    """:func:`scoring_scene` cut to its steps ``t .. t + future_steps``: what
+    :func:`~thomas_env.metrics.build_inputs` reads of it at ``step=t`` is this scene's at
+    ``step=0`` (the same values, without mixing the whole log)."""
+    tr = state.scene.trajectory
+    t = state.t
+    hi = min(t + state.config.scoring.future_steps + 1, tr.num_steps)
+
+    def cut(sim, log):
+        w = log[:, t:hi].copy()
+        w[:, 0] = sim[:, t]
+        return w
+
+    traj = Trajectory(
+        x=cut(state.x, tr.x), y=cut(state.y, tr.y), yaw=cut(state.yaw, tr.yaw),
+        vx=cut(state.vx, tr.vx), vy=cut(state.vy, tr.vy), valid=cut(state.valid, tr.valid),
+        timestamps_ms=tr.timestamps_ms[t:hi],
+    )
+    return dataclasses.replace(state.scene, trajectory=traj, tracks_to_predict=targets(state))
+
+
 def score_prediction(state: State, prediction: JointPrediction) -> dict[str, float | None]:
     """Marginal and joint metrics of the step's prediction against the log's next
     ``future_steps`` (kernel ``ScoringConfig.collision``).
@@ -634,10 +727,17 @@ def score_prediction(state: State, prediction: JointPrediction) -> dict[str, flo
         metric name -> value (None where the metric does not apply to this step).
     """
     from thomas_env.metrics import MetricConfig, build_inputs, compute_metrics
+    from thomas_env.metrics.core import _only_builtin_metrics
+    from thomas_env.metrics.inputs import _single_case
 
     sc = state.config.scoring
-    inputs = build_inputs([scoring_scene(state)], [prediction], step=state.t,
-                          future_steps=sc.future_steps, k=sc.k)
+    scene = _scoring_window(state)
+    if _only_builtin_metrics():
+        # the built-in metrics ignore empty mode slots: leave build_inputs' padding out
+        inputs = _single_case(scene, prediction, step=0, future_steps=sc.future_steps, k=sc.k)
+    else:
+        inputs = build_inputs([scene], [prediction], step=0, future_steps=sc.future_steps,
+                              k=sc.k)
     res = compute_metrics(inputs, MetricConfig(k=sc.k, collision=sc.collision, miss=sc.miss,
                                                dt=state.scene.dt))
     return {name: (float(mv.value[0]) if bool(mv.valid[0]) else None)

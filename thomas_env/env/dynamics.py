@@ -151,6 +151,12 @@ def step(state: KinematicState, actions: np.ndarray, dt: float,
     )
 
 
+#: the directions of :func:`inverse`'s comparison (reversing, forward) and the heading offset
+#: of each (the displacement is behind the heading when reversing)
+_SIGNS = np.array([[-1.0], [1.0]])
+_TURN_OFFSETS = np.array([[np.pi], [0.0]])
+
+
 def inverse(state: KinematicState, x_next: np.ndarray, y_next: np.ndarray, dt: float,
             config: DynamicsConfig) -> np.ndarray:
     """Expert actions (N, 2), physical units within the bounds, that bring ``state`` closest
@@ -176,14 +182,17 @@ def inverse(state: KinematicState, x_next: np.ndarray, y_next: np.ndarray, dt: f
     v_lo = np.maximum(state.speed - amax * dt, config.min_speed)
     v_hi = np.minimum(state.speed + amax * dt, config.max_speed)
 
-    def need(sign):
-        v = sign * d / dt
-        turn = np.abs(wrap_angle(phi + (0.0 if sign > 0 else np.pi) - state.yaw))
+    if config.min_speed < 0:
+        # the share of the bounds each direction needs, reversing (row 0) and forward (row 1)
+        # evaluated side by side: v = sign d / dt, turn = |wrap(phi + (pi or 0) - yaw)|
+        v = _SIGNS * d / dt
+        turn = np.abs(wrap_angle(phi + _TURN_OFFSETS - state.yaw))
         over_v = np.maximum(np.maximum(v_lo - v, v - v_hi), 0.0) / (amax * dt)
         over_k = turn / np.maximum(kmax * np.abs(v) * dt, 1e-12)
-        return np.maximum(over_v, over_k)
-
-    reverse = (config.min_speed < 0) & (need(-1.0) < need(1.0))
+        need = np.maximum(over_v, over_k)
+        reverse = need[0] < need[1]
+    else:
+        reverse = np.zeros(np.shape(d), bool)
     target_yaw = np.where(reverse, phi + np.pi, phi)
     v_want = np.where(moving, np.where(reverse, -d, d), lon) / dt
     v1 = np.clip(v_want, v_lo, v_hi)

@@ -247,6 +247,7 @@ class ThomasParallelEnv(ParallelEnv):
                               "follows its most probable joint mode)")
         self.render_mode = render_mode
         self._obs_space = obsmod.observation_space(self.config.observation)
+        self._obs_work = obsmod._Workspace()  # scratch of build_observations, step to step
         low, high = dyn.action_bounds(self.config.dynamics)
         self._act_space = spaces.Box(low, high, shape=(2,), dtype=np.float32)
         self._rng = np.random.default_rng()
@@ -312,7 +313,8 @@ class ThomasParallelEnv(ParallelEnv):
         logged position at the next step (inverse dynamics)."""
         st = self.sim_state
         act = core.expert_actions(st).astype(np.float32)
-        return {a: act[self._index[a]] for a in self.agents}
+        index = self._index
+        return dict(zip(self.agents, act[[index[a] for a in self.agents]], strict=True))
 
     # ------------------------------------------------------------------ episode
 
@@ -376,7 +378,7 @@ class ThomasParallelEnv(ParallelEnv):
         live = np.flatnonzero(self._state.acting)
         self.agents = [self._ids[i] for i in live]
         obs = self._observe(live)
-        infos = {a: self._info(self._index[a]) for a in self.agents}
+        infos = self._infos(live.tolist())
         return obs, infos
 
     def _check_options(self, options) -> int | None:
@@ -421,22 +423,25 @@ class ThomasParallelEnv(ParallelEnv):
         new = self._state
         ids = self._ids
         entered = np.flatnonzero(new.seen & ~st.seen & new.controlled)
-        keys_idx = np.asarray([self._index[a] for a in prev] + entered.tolist(), dtype=np.int64)
-        keys = [ids[i] for i in keys_idx]
+        prev_idx = [self._index[a] for a in prev]
+        keys_list = prev_idx + entered.tolist()
+        keys_idx = np.asarray(keys_list, dtype=np.int64)
+        keys = [ids[i] for i in keys_list]
         present = new.valid[keys_idx, new.t] if keys_idx.size else np.zeros(0, bool)
         obs = self._observe(keys_idx[present])
         if not present.all():
             for i in keys_idx[~present]:
                 obs[ids[i]] = obsmod.empty_observation(self._obs_space)
-        acted = np.zeros(new.num_agents, bool)
-        acted[[self._index[a] for a in prev]] = True
         r = rew.reward(new.progress, new.collided, new.offroad, new.accel, new.lat_accel,
-                       new.jerk, self.config.reward)
-        rewards = {ids[i]: (float(r[i]) if acted[i] else 0.0) for i in keys_idx}
-        terms = {ids[i]: bool(new.terminated[i]) for i in keys_idx}
-        truncs = {ids[i]: bool(new.truncated[i]) for i in keys_idx}
+                       new.jerk, self.config.reward).tolist()
+        # the agents that acted are the first len(prev) keys; the others just entered
+        n_prev = len(prev_idx)
+        rewards = {keys[j]: (r[i] if j < n_prev else 0.0) for j, i in enumerate(keys_list)}
+        term_l, trunc_l = new.terminated.tolist(), new.truncated.tolist()
+        terms = {keys[j]: term_l[i] for j, i in enumerate(keys_list)}
+        truncs = {keys[j]: trunc_l[i] for j, i in enumerate(keys_list)}
         self.agents = [a for a in keys if not (terms[a] or truncs[a])]
-        infos = {ids[i]: self._info(int(i)) for i in keys_idx}
+        infos = self._infos(keys_list)
         if self.episode_summary is None and self._ended(new):
             self.episode_summary = self._summary()
             for a in keys:
@@ -463,7 +468,26 @@ class ThomasParallelEnv(ParallelEnv):
                 raise EnvError(f"action for agent {k!r}, which {why}", agent=str(k), step=st.t,
                                scene=scene_id)
         dense = np.zeros((st.num_agents, 2), np.float64)
-        for a in self.agents:
+        agents = self.agents
+        if len(actions) == len(agents):
+            # the common case, checked in bulk: every value a (2,) array of one real dtype
+            # (expert_actions, action_space.sample); anything else, or a non-finite value,
+            # goes through the one-by-one checks below, which raise the same errors
+            try:
+                vals = [actions[a] for a in agents]
+            except KeyError:
+                vals = None
+            if vals:
+                dt = getattr(vals[0], "dtype", None)
+                if dt is not None and dt.kind in "fiu" and all(
+                        type(v) is np.ndarray and v.dtype == dt and v.shape == (2,)
+                        for v in vals):
+                    arr = np.stack(vals)
+                    if np.isfinite(arr).all():
+                        index = self._index
+                        dense[[index[a] for a in agents]] = arr
+                        return dense
+        for a in agents:
             if a not in actions:
                 raise EnvError("no action for a live agent", agent=a, step=st.t, scene=scene_id)
             v = actions[a]
@@ -578,9 +602,22 @@ class ThomasParallelEnv(ParallelEnv):
         if rows.size == 0:
             return {}
         batch = obsmod.build_observations(self._state, rows, self._prediction,
-                                          self.config.observation)
+                                          self.config.observation, workspace=self._obs_work)
         ids = self._ids
-        return {ids[r]: {k: v[j] for k, v in batch.items()} for j, r in enumerate(rows)}
+        names = list(batch)
+        # list(v) splits v into its rows (the same views as v[j]) in one C loop
+        per_row = zip(*[list(v) for v in batch.values()], strict=True)
+        return {ids[r]: dict(zip(names, vals, strict=True))
+                for r, vals in zip(rows.tolist(), per_row, strict=True)}
+
+    def _infos(self, rows: list[int]) -> dict[str, dict]:
+        """``{agent: self._info(i)}`` for the agent indices ``rows`` (one pass)."""
+        st = self._state
+        pred, metrics, t, scene = self._prediction, self._metrics, st.t, st.scene.scene_id
+        col, off = st.collided.tolist(), st.offroad.tolist()
+        ids = self._ids
+        return {ids[i]: {"prediction": pred, "agent_index": i, "metrics": metrics, "step": t,
+                         "scene": scene, "collided": col[i], "offroad": off[i]} for i in rows}
 
     def _info(self, i: int) -> dict:
         st = self._state

@@ -14,6 +14,7 @@ observation shows the route ahead (:mod:`thomas_env.env.observations`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -50,6 +51,24 @@ class Paths:
     def s(self) -> np.ndarray:
         """Alias of :attr:`s_log`."""
         return self.s_log
+
+    @cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, K - 1, 2) segment vectors ``xy[k + 1] - xy[k]`` and (A, K - 1) their squared
+        lengths, computed once per paths object (the projection reads them every step)."""
+        seg = self.xy[:, 1:] - self.xy[:, :-1]
+        return seg, (seg ** 2).sum(-1)
+
+    @cached_property
+    def _planes(self) -> tuple[np.ndarray, ...]:
+        """Flat contiguous copies for ``np.take``: vertex x, y (A * K,), segment x, y and
+        squared length (A * (K - 1),)."""
+        seg, l2 = self._segments
+        return (np.ascontiguousarray(self.xy[..., 0]).ravel(),
+                np.ascontiguousarray(self.xy[..., 1]).ravel(),
+                np.ascontiguousarray(seg[..., 0]).ravel(),
+                np.ascontiguousarray(seg[..., 1]).ravel(),
+                np.ascontiguousarray(l2).ravel())
 
 
 def _fill(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -132,24 +151,44 @@ def point_at(paths: Paths, rows: np.ndarray, s: np.ndarray) -> tuple[np.ndarray,
     squeeze = s.ndim == 1
     if squeeze:
         s = s[:, None]
+    x, y = points_at(paths, rows, s, planar=True)
+    xy = np.stack([x, y], -1)
     k = paths.xy.shape[1]
-    r = rows[:, None]
-    u = s / paths.spacing
-    i = np.clip(np.floor(u).astype(np.int64), 0, k - 2)
-    frac = u - i
-    p0 = paths.xy[r, i]
-    p1 = paths.xy[r, i + 1]
-    xy = p0 + frac[..., None] * (p1 - p0)  # linear, also extrapolates past the last vertex
-    yaw = paths.yaw[r, i]
+    i = np.minimum(np.maximum(np.floor(s / paths.spacing).astype(np.int64), 0), k - 2)
+    yaw = np.take(paths.yaw.reshape(-1), i + (rows * k)[:, None])
     neg = s < 0
     if neg.any():
-        y0 = paths.start_yaw[r]
-        ext = paths.xy[r, 0] + s[..., None] * np.stack([np.cos(y0), np.sin(y0)], -1)
-        xy = np.where(neg[..., None], ext, xy)
-        yaw = np.where(neg, y0, yaw)
+        yaw = np.where(neg, paths.start_yaw[rows][:, None], yaw)
     if squeeze:
         return xy[:, 0], yaw[:, 0]
     return xy, yaw
+
+
+def points_at(paths: Paths, rows: np.ndarray, s: np.ndarray, planar: bool = False):
+    """The positions (N, J, 2) [m] of :func:`point_at` for (N, J) ``s``, without headings
+    (``planar``: as two (N, J) arrays x and y, each a new array)."""
+    rows = np.asarray(rows)
+    s = np.asarray(s, dtype=np.float64)
+    k = paths.xy.shape[1]
+    u = s / paths.spacing
+    i = np.minimum(np.maximum(np.floor(u).astype(np.int64), 0), k - 2)
+    frac = u - i
+    px, py, sx, sy, _ = paths._planes
+    fv = i + (rows * k)[:, None]
+    fs = i + (rows * (k - 1))[:, None]
+    x = np.take(px, fv)
+    x += frac * np.take(sx, fs)
+    y = np.take(py, fv)
+    y += frac * np.take(sy, fs)
+    neg = s < 0
+    if neg.any():
+        y0 = paths.start_yaw[rows][:, None]
+        x0, y0_ = np.take(px, rows * k)[:, None], np.take(py, rows * k)[:, None]
+        x = np.where(neg, x0 + s * np.cos(y0), x)
+        y = np.where(neg, y0_ + s * np.sin(y0), y)
+    if planar:
+        return x, y
+    return np.stack([x, y], -1)
 
 
 def project(paths: Paths, rows: np.ndarray, xy: np.ndarray, s_prev: np.ndarray,
@@ -169,19 +208,27 @@ def project(paths: Paths, rows: np.ndarray, xy: np.ndarray, s_prev: np.ndarray,
     k = paths.xy.shape[1]
     w = int(np.ceil(window / paths.spacing))
     i0 = np.floor(s_prev / paths.spacing).astype(np.int64)
-    idx = np.clip(i0[:, None] + np.arange(-w, w + 1)[None], 0, k - 2)  # (N, 2w+1)
-    r = rows[:, None]
-    a = paths.xy[r, idx]
-    seg = paths.xy[r, idx + 1] - a
-    l2 = (seg ** 2).sum(-1)
-    rel = xy[:, None, :] - a
-    u = np.where(l2 > 0, (rel * seg).sum(-1) / np.where(l2 > 0, l2, 1.0), 0.0)
+    idx = np.minimum(np.maximum(i0[:, None] + np.arange(-w, w + 1)[None], 0), k - 2)  # (N, 2w+1)
+    # the vertices and segments of the window, gathered from flat planes (np.take is several
+    # times faster than 2-d fancy indexing); the arithmetic is the (N, 2w+1, 2) one written
+    # per coordinate: ``(rel * seg).sum(-1)`` is ``(rel_x seg_x + rel_y seg_y) + 0.0``
+    # exactly (numpy's sum starts from +0.0, which only fixes the sign of a zero)
+    px, py, sx, sy, sl2 = paths._planes
+    fv = idx + (rows * k)[:, None]
+    fs = idx + (rows * (k - 1))[:, None]
+    ax, ay = np.take(px, fv), np.take(py, fv)
+    segx, segy, l2 = np.take(sx, fs), np.take(sy, fs), np.take(sl2, fs)
+    qx, qy = xy[:, 0:1], xy[:, 1:2]
+    dot = (qx - ax) * segx
+    dot += (qy - ay) * segy
+    dot += 0.0
+    pos = l2 > 0
+    u = np.where(pos, dot / np.where(pos, l2, 1.0), 0.0)
     # the first segment extends backwards, the last one forwards
     lo = np.where(idx == 0, -np.inf, 0.0)
     hi = np.where(idx == k - 2, np.inf, 1.0)
     u = np.clip(u, lo, hi)
-    foot = a + u[..., None] * seg
-    d = np.hypot(xy[:, None, 0] - foot[..., 0], xy[:, None, 1] - foot[..., 1])
+    d = np.hypot(qx - (ax + u * segx), qy - (ay + u * segy))
     j = d.argmin(1)
     rr = np.arange(n)
     s = (idx[rr, j] + u[rr, j]) * paths.spacing

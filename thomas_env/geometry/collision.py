@@ -23,6 +23,8 @@ nominal footprint or leaves them out (see :mod:`thomas_env.metrics.inputs`).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 SQRT_3_8 = float(np.sqrt(3.8))
@@ -190,6 +192,14 @@ def reach(length: np.ndarray, width: np.ndarray, kernel: str = "circles") -> np.
     raise ValueError(f"unknown collision kernel {kernel!r}; choose one of {KERNELS}")
 
 
+@functools.lru_cache(maxsize=64)
+def _upper_mask(n: int) -> np.ndarray:
+    """(n, n) bool, True above the diagonal (pairs i < j), made once per ``n`` (read-only)."""
+    m = np.triu(np.ones((n, n), bool), 1)
+    m.flags.writeable = False
+    return m
+
+
 def _chunk_pairs(xy, yaw, length, width, valid, pair_mask, kernel, margin, window):
     """Colliding (b, k, i, j), i < j, for one chunk of cases.
 
@@ -209,77 +219,79 @@ def _chunk_pairs(xy, yaw, length, width, valid, pair_mask, kernel, margin, windo
         valid = np.concatenate([valid, np.zeros(valid.shape[:3] + (pad,), bool)], axis=3)
     kv = 1 if valid is None else valid.shape[1]
     big = np.asarray(np.inf, xy.dtype)
-    # only pairs i < j that the mask asks for
-    iu, ju = np.triu_indices(n, 1)
-    pm = (pair_mask[:, iu, ju] | pair_mask[:, ju, iu])[:, None, :, None]  # (b, 1, P, 1)
-    keep = pm.any(axis=(0, 1, 3))
-    if not keep.all():
-        iu, ju, pm = iu[keep], ju[keep], pm[:, :, keep]
-    npair = iu.size
+    # only pairs i < j that the mask asks for, as (b, n, n) matrices
+    pmu = (pair_mask | pair_mask.transpose(0, 2, 1)) & _upper_mask(n)[None]
     empty = np.zeros(0, np.int64)
-    if npair == 0:
+    if not pmu.any():
         return empty, empty, empty, empty
     # 1. per-window AABBs of each (b, k, n), grown by the reach (windows where an agent is
     # absent have lo = inf > hi = -inf and never overlap); first the union over modes per
     # case, which prunes most pairs cheaply, then per mode for the pairs left
+    # (reductions over the last, contiguous axis of per-coordinate planes: several times
+    # faster than over a middle axis, and min / max are exact whatever the order)
     lo = np.empty((2, b, k, n, nw), xy.dtype)
     hi = np.empty((2, b, k, n, nw), xy.dtype)
-    # running min/max over the steps of each window (numpy reductions over a short last axis
-    # are several times slower than this loop of long elementwise operations)
-    for w in range(nw):
-        for c in (0, 1):
-            lo_c, hi_c = lo[c, ..., w], hi[c, ..., w]
-            lo_c.fill(big)
-            hi_c.fill(-big)
-            for st in range(w * tw, (w + 1) * tw):
-                v = xy[:, :, :, st, c]
-                if valid is None:
-                    np.minimum(lo_c, v, out=lo_c)
-                    np.maximum(hi_c, v, out=hi_c)
-                else:
-                    ok = valid[:, :, :, st]
-                    np.minimum(lo_c, np.where(ok, v, big), out=lo_c)
-                    np.maximum(hi_c, np.where(ok, v, -big), out=hi_c)
+    vw = None if valid is None else valid.reshape(b, kv, n, nw, tw)
+    for c in (0, 1):
+        v = xy[..., c].reshape(b, k, n, nw, tw)
+        if vw is None:
+            v = np.ascontiguousarray(v)
+            np.min(v, axis=-1, out=lo[c])
+            np.max(v, axis=-1, out=hi[c])
+        else:
+            np.min(np.where(vw, v, big), axis=-1, out=lo[c])
+            np.max(np.where(vw, v, -big), axis=-1, out=hi[c])
     lo -= r[None, :, None, :, None]
     hi += r[None, :, None, :, None]
     ulo, uhi = lo.min(axis=2), hi.max(axis=2)  # (2, b, n, nw) union over modes
-    ovc = pm[:, 0].copy()  # (b, P, 1)
+    # the union boxes of i and j overlap (in some window), as (b, n, n, nw) matrices
+    ovm = pmu[..., None]
     for c in (0, 1):
-        ovc = ovc & (ulo[c][:, iu] < uhi[c][:, ju]) & (ulo[c][:, ju] < uhi[c][:, iu])
-    qb, qp = np.nonzero(ovc.any(axis=-1))  # (Q,) case and pair
+        lc, hc = ulo[c], uhi[c]
+        ovm = ovm & (lc[:, :, None] < hc[:, None, :]) & (lc[:, None, :] < hc[:, :, None])
+    qb, qi, qj = np.nonzero(ovm.any(axis=-1) if nw > 1 else ovm[..., 0])  # (Q,) case and pair
     if qb.size == 0:
         return empty, empty, empty, empty
-    qi, qj = iu[qp], ju[qp]
-    ov = np.broadcast_to(ovc[qb, qp][:, None, :], (qb.size, k, nw)).copy()  # (Q, k, nw)
-    for c in (0, 1):
-        li_, hi_ = lo[c][qb, :, qi], hi[c][qb, :, qi]  # (Q, k, nw)
-        lj_, hj_ = lo[c][qb, :, qj], hi[c][qb, :, qj]
-        ov &= (li_ < hj_) & (lj_ < hi_)
-    q, ck, cw = np.nonzero(ov)
-    if q.size == 0:
-        return empty, empty, empty, empty
-    cb, ci, cj = qb[q], qi[q], qj[q]
+    if k == 1 and nw == 1:  # one mode, one window: the union test was the whole test
+        cb, ci, cj = qb, qi, qj
+        ck = cw = np.zeros_like(qb)
+    else:
+        ov = np.broadcast_to(ovm[qb, qi, qj][:, None, :], (qb.size, k, nw)).copy()  # (Q,k,nw)
+        if k > 1:  # with one mode the union is that mode's boxes: tested already
+            for c in (0, 1):
+                li_, hi_ = lo[c][qb, :, qi], hi[c][qb, :, qi]  # (Q, k, nw)
+                lj_, hj_ = lo[c][qb, :, qj], hi[c][qb, :, qj]
+                ov &= (li_ < hj_) & (lj_ < hi_)
+        q, ck, cw = np.nonzero(ov)
+        if q.size == 0:
+            return empty, empty, empty, empty
+        cb, ci, cj = qb[q], qi[q], qj[q]
     bk = cb * k + ck
     # 2. per-step bounding-radius test inside the overlapping windows
     xf = xy.reshape(b * k * n * nw, tw, 2)
     fi = (bk * n + ci) * nw + cw
     fj = (bk * n + cj) * nw + cw
-    dd = xf[fj] - xf[fi]  # (P, tw, 2)
-    rr = r[cb, ci] + r[cb, cj] + margin
-    near = dd[..., 0] ** 2 + dd[..., 1] ** 2 < (rr * rr)[:, None]
+    dd = np.take(xf, fj, axis=0) - np.take(xf, fi, axis=0)  # (P, tw, 2)
+    rf = r.reshape(-1)
+    rr = np.take(rf, cb * n + ci) + np.take(rf, cb * n + cj) + margin
+    dx, dy = dd[..., 0], dd[..., 1]
+    near = dx * dx + dy * dy < (rr * rr)[:, None]
     if valid is not None:
         vf = valid.reshape(b * kv * n * nw, tw)
         kq = ck if kv > 1 else 0
-        near &= vf[((cb * kv + kq) * n + ci) * nw + cw]
-        near &= vf[((cb * kv + kq) * n + cj) * nw + cw]
-    p, s = np.divmod(np.flatnonzero(near), tw)
-    if p.size == 0:
+        near &= np.take(vf, ((cb * kv + kq) * n + ci) * nw + cw, axis=0)
+        near &= np.take(vf, ((cb * kv + kq) * n + cj) * nw + cw, axis=0)
+    flat = np.flatnonzero(near)
+    if flat.size == 0:
         return empty, empty, empty, empty
-    di = dd[p, s]
-    yf = yaw.reshape(b * k * n * nw, tw)
-    yi, yj = yf[fi[p], s], yf[fj[p], s]
+    p, s = np.divmod(flat, tw)
+    di = dd.reshape(-1, 2)[flat]
+    yf = yaw.reshape(-1)
+    yi, yj = np.take(yf, fi[p] * tw + s), np.take(yf, fj[p] * tw + s)
     bb, ii, jj = cb[p], ci[p], cj[p]
-    li, wi, lj, wj = length[bb, ii], width[bb, ii], length[bb, jj], width[bb, jj]
+    lf, wf = length.reshape(-1), width.reshape(-1)
+    gi, gj = bb * n + ii, bb * n + jj
+    li, wi, lj, wj = np.take(lf, gi), np.take(wf, gi), np.take(lf, gj), np.take(wf, gj)
     if kernel == "circles":
         # centres lie on each heading axis: a centre of j is at least |d.v_i| - (l_j - w_j)/2
         # from i's axis, so a collision needs |d.v_i| < threshold + |l_j - w_j|/2 (and vice versa)
@@ -290,6 +302,8 @@ def _chunk_pairs(xy, yaw, length, width, valid, pair_mask, kernel, margin, windo
             p, di, yi, yj = p[ok], di[ok], yi[ok], yj[ok]
             li, wi, lj, wj = li[ok], wi[ok], lj[ok], wj[ok]
     # 3. exact kernel on the surviving pair-steps (relative position: i at the origin)
+    if p.size == 0:
+        return empty, empty, empty, empty
     hit = _EXACT[kernel](np.zeros_like(di), yi, li, wi, di, yj, lj, wj)
     q = p[hit]
     if q.size == 0:
@@ -352,6 +366,16 @@ def colliding_pairs(
     eps = np.finfo(xy.dtype).eps if np.issubdtype(xy.dtype, np.floating) else 1e-16
     scale = max(float(xy.max(initial=0.0)), -float(xy.min(initial=0.0))) if xy.size else 0.0
     margin = 1e-6 + 64 * eps * (1.0 + scale)
+    modes = None
+    if valid is not None and valid.shape[1] == k > 1:
+        # modes in which no agent takes part (padding modes) cannot collide: leave them out
+        used = valid.any(axis=(0, 2, 3))
+        if not used.any() and bsz:
+            empty = np.zeros(0, np.int64)
+            return empty, empty.copy(), empty.copy(), empty.copy()
+        if not used.all():
+            modes = np.flatnonzero(used)
+            xy, yaw, valid = xy[:, modes], yaw[:, modes], valid[:, modes]
     out = ([], [], [], [])
     for b0 in range(0, bsz, max(int(chunk_cases), 1)):
         b1 = min(b0 + chunk_cases, bsz)
@@ -360,8 +384,11 @@ def colliding_pairs(
             None if valid is None else valid[b0:b1], pair_mask[b0:b1], kernel, margin, window,
         )
         out[0].append(res[0] + b0)
-        for o, r_ in zip(out[1:], res[1:], strict=True):
-            o.append(r_)
+        out[1].append(res[1] if modes is None else modes[res[1]])
+        out[2].append(res[2])
+        out[3].append(res[3])
+    if len(out[0]) == 1:
+        return tuple(o[0].astype(np.int64) for o in out)
     return tuple(np.concatenate(o).astype(np.int64) for o in out)
 
 

@@ -20,6 +20,7 @@ without an ego (or whose ego has no valid future step) is invalid for EgoCollisi
 
 from __future__ import annotations
 
+import dataclasses
 import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -78,7 +79,7 @@ class MetricSpec:
 #: name -> :class:`MetricSpec` (callable as ``METRICS[name](inputs, config)``)
 METRICS: dict[str, MetricSpec] = {}
 
-#: shared intermediates per inputs object (freed with it, or at the end of compute_metrics)
+#: kept for code that clears it; the intermediates now live on the inputs objects (_memo)
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -113,11 +114,26 @@ def metric_names(*, kind: str | None = None, table: bool | None = None,
                  and (rate is None or m.is_rate == rate))
 
 
+#: key of the intermediates' memo in an inputs object's ``__dict__`` (see :func:`_memo`)
+_MEMO = "_metric_memo"
+
+
 def _memo(inputs: MetricInputs, key: tuple, make: Callable[[], object]):
-    d = _CACHE.setdefault(inputs, {})
-    if key not in d:
-        d[key] = make()
-    return d[key]
+    """``make()`` once per inputs object and key. The memo lives on the (frozen) inputs
+    object, so it is freed with it; :func:`compute_metrics` drops it when done."""
+    d = inputs.__dict__.get(_MEMO)
+    if d is None:
+        d = inputs.__dict__[_MEMO] = {}
+    try:
+        return d[key]
+    except KeyError:
+        v = d[key] = make()
+        return v
+
+
+def _forget(inputs: MetricInputs) -> None:
+    inputs.__dict__.pop(_MEMO, None)
+    _CACHE.pop(inputs, None)
 
 
 # ---------------------------------------------------------------- intermediates
@@ -125,13 +141,23 @@ def _memo(inputs: MetricInputs, key: tuple, make: Callable[[], object]):
 
 def _modes(inputs: MetricInputs, config: MetricConfig) -> tuple[int, np.ndarray]:
     """(Kc, (B, Kc) bool): modes used and their validity."""
-    kc = min(config.k, inputs.num_modes)
-    return kc, np.asarray(inputs.mode_valid[:, :kc], bool)
+    k = config.k
+
+    def make():
+        kc = min(k, inputs.num_modes)
+        return kc, np.asarray(inputs.mode_valid[:, :kc], bool)
+
+    return _memo(inputs, ("modes", k), make)
 
 
 def _scored(inputs: MetricInputs) -> np.ndarray:
     """(B, N) bool, scored agents: target and valid at the final step."""
-    return inputs.target & inputs.gt_valid[:, :, -1]
+    return _memo(inputs, ("scored",), lambda: inputs.target & inputs.gt_valid[:, :, -1])
+
+
+def _scored_forecast(inputs: MetricInputs) -> np.ndarray:
+    """(B, N) bool, scored agents with a forecast."""
+    return _memo(inputs, ("agents",), lambda: _scored(inputs) & inputs.forecast)
 
 
 def _err(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
@@ -187,7 +213,7 @@ def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray,
 
     def make():
         b, _, n, t, _ = inputs.pred_xy.shape
-        scored = _scored(inputs) & inputs.forecast
+        scored = _scored_forecast(inputs)
         ego = inputs.ego & inputs.gt_valid.any(-1)
         sized = np.asarray(inputs.size_valid, bool)
         dtype = inputs.pred_xy.dtype
@@ -207,17 +233,17 @@ def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray,
                 min_speed=config.yaw_min_speed,
             )
         xy = inputs.pred_xy[:, :kc]
-        if ego_c.any():
-            # the ego takes part with its logged future in every mode
-            e = ego_c[:, None, :, None]
-            xy = np.where(e[..., None], inputs.gt_xy[:, None].astype(dtype), xy)
-            yaw = np.where(e, inputs.gt_yaw[:, None].astype(yaw.dtype), yaw)
-        valid = (scored_c[:, :, None] & np.ones((1, 1, t), bool)) | (
-            ego_c[:, :, None] & inputs.gt_valid
-        )
-        pm = (scored_c[:, :, None] & scored_c[:, None, :]) | (
-            ego_c[:, :, None] & scored_c[:, None, :]
-        )
+        eb, ei = np.nonzero(ego_c)
+        if eb.size:
+            # the ego takes part with its logged future in every mode (written into copies:
+            # the same values as a np.where over every agent)
+            xy = xy.copy()
+            yaw = np.array(yaw, copy=True)
+            xy[eb, :, ei] = inputs.gt_xy[eb, ei].astype(dtype)[:, None]
+            yaw[eb, :, ei] = inputs.gt_yaw[eb, ei].astype(yaw.dtype)[:, None]
+        valid = ego_c[:, :, None] & inputs.gt_valid
+        valid |= scored_c[:, :, None]
+        pm = (scored_c | ego_c)[:, :, None] & scored_c[:, None, :]
         vm = valid[:, None]
         if not mv.all():
             # invalid (e.g. padding) modes take no part: every consumer masks them with the
@@ -236,6 +262,8 @@ def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray,
         )
         cross = np.zeros((b, kc), bool)
         egoc = np.zeros((b, kc), bool)
+        if bb.size == 0:
+            return cross, egoc
         both = scored_c[bb, ii] & scored_c[bb, jj]
         cross[bb[both], kk[both]] = True
         with_ego = ego_c[bb, ii] | ego_c[bb, jj]
@@ -246,8 +274,11 @@ def _collisions(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray,
 
 
 def _base_valid(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
-    _, mv = _modes(inputs, config)
-    return _scored(inputs).any(axis=1) & mv.any(axis=1)
+    def make():
+        _, mv = _modes(inputs, config)
+        return _scored(inputs).any(axis=1) & mv.any(axis=1)
+
+    return _memo(inputs, ("base", config.k), make)
 
 
 def _min_over_modes(per_mode: np.ndarray, mv: np.ndarray) -> np.ndarray:
@@ -257,7 +288,7 @@ def _min_over_modes(per_mode: np.ndarray, mv: np.ndarray) -> np.ndarray:
 
 
 def _finish(value: np.ndarray, valid: np.ndarray, note: str = "") -> MetricValue:
-    v = np.where(valid, value, 0.0).astype(np.float64)
+    v = np.where(valid, value, 0.0).astype(np.float64, copy=False)
     return MetricValue(value=v, valid=np.asarray(valid, bool), note=note)
 
 
@@ -280,7 +311,7 @@ def _tail_sum(x: np.ndarray) -> np.ndarray:
 def min_ade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minADE_K: mean over scored agents of the best mode's mean error over valid steps [m]."""
     _, mv = _modes(inputs, config)
-    agents = _scored(inputs) & inputs.forecast
+    agents = _scored_forecast(inputs)
     step = inputs.gt_valid & agents[:, :, None]  # (B, N, T)
     cnt = step.sum(-1)
     ade = (_err(inputs, config) * step[:, None]).sum(-1) / np.maximum(cnt, 1)[:, None]
@@ -293,7 +324,7 @@ def min_ade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
 def min_fde(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minFDE_K: mean over scored agents of the best mode's final error [m]."""
     _, mv = _modes(inputs, config)
-    agents = _scored(inputs) & inputs.forecast
+    agents = _scored_forecast(inputs)
     best = _min_over_modes(_err(inputs, config)[..., -1], mv)
     na = agents.sum(1)
     val = _tail_sum(np.where(agents, best, 0.0)) / np.maximum(na, 1)
@@ -323,7 +354,7 @@ def _smr_per_mode(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
 def min_sade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minSADE_K [minJointADE]: best mode's mean error over scored agents and valid steps [m]."""
     _, mv = _modes(inputs, config)
-    agents = _scored(inputs) & inputs.forecast
+    agents = _scored_forecast(inputs)
     step = inputs.gt_valid & agents[:, :, None]
     cnt = step.sum((1, 2))
     e = _err(inputs, config) * step[:, None]  # (B, K, N, T)
@@ -336,7 +367,7 @@ def min_sade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
 def min_sfde(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minSFDE_K [minJointFDE]: best mode's mean final error over scored agents [m]."""
     _, mv = _modes(inputs, config)
-    agents = _scored(inputs) & inputs.forecast
+    agents = _scored_forecast(inputs)
     na = agents.sum(1)
     per = _tail_sum(_err(inputs, config)[..., -1] * agents[:, None]) / np.maximum(na, 1)[:, None]
     return _finish(_min_over_modes(per, mv), _base_valid(inputs, config) & (na > 0))
@@ -413,6 +444,39 @@ for _name, _fn, _unit, _kind, _lb, _paper, _table, _desc in (
 
 #: the built-in metric names, in table order
 BUILTIN_METRICS = tuple(METRICS)
+#: the functions of the built-in metrics (a name re-registered with another function is not)
+_BUILTIN_FNS = {n: METRICS[n].fn for n in BUILTIN_METRICS}
+
+
+def _only_builtin_metrics() -> bool:
+    """True while every registered metric is a built-in one (nothing registered or replaced)."""
+    return len(METRICS) == len(_BUILTIN_FNS) and all(
+        spec.fn is _BUILTIN_FNS.get(name) for name, spec in METRICS.items())
+
+
+def _used_modes(inputs: MetricInputs) -> MetricInputs:
+    """``inputs`` without its trailing mode slots that are invalid in every case (padding of
+    predictors with fewer modes than ``k``; at least one slot is kept), or ``inputs`` itself.
+
+    The built-in metrics ignore invalid slots (every min skips them, SCR divides by the valid
+    ones, EgoCollisionRate counts them as colliding), so their values are the same on both,
+    bit for bit; they are computed on the shorter one, which saves their work on the padding
+    (the env's constant-velocity predictor has 1 mode of the 6 slots)."""
+    mv = np.asarray(inputs.mode_valid, bool)
+    k = inputs.num_modes
+    if k <= 1 or mv.shape != (inputs.num_cases, k):
+        return inputs
+    used = np.flatnonzero(mv.any(axis=0))
+    keep = max(int(used[-1]) + 1 if used.size else 1, 1)
+    if keep == k:
+        return inputs
+    return dataclasses.replace(
+        inputs,
+        pred_xy=inputs.pred_xy[:, :keep],
+        pred_yaw=None if inputs.pred_yaw is None else inputs.pred_yaw[:, :keep],
+        mode_valid=inputs.mode_valid[:, :keep],
+        mode_prob=inputs.mode_prob[:, :keep],
+    )
 
 
 def compute_metrics(
@@ -435,10 +499,13 @@ def compute_metrics(
     unknown = [n for n in names if n not in METRICS]
     if unknown:
         raise ConfigError(f"unknown metric(s) {unknown}; registered: {', '.join(METRICS)}")
+    short = _used_modes(inputs)
     try:
-        return {n: METRICS[n](inputs, config) for n in names}
+        return {n: METRICS[n](short if METRICS[n].fn is _BUILTIN_FNS.get(n) else inputs, config)
+                for n in names}
     finally:
-        _CACHE.pop(inputs, None)
+        _forget(inputs)
+        _forget(short)
 
 
 def aggregate(results: Mapping[str, MetricValue]) -> dict[str, float]:

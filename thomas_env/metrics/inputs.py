@@ -354,3 +354,79 @@ def build_inputs(
         case_ids=case_ids,
         pred_valid=pred_valid,
     )
+
+
+def _single_case(
+    scene: Scene,
+    prediction: JointPrediction,
+    *,
+    step: int,
+    future_steps: int = 30,
+    k: int = 6,
+    yaw_min_speed: float = 0.5,
+) -> MetricInputs:
+    """:func:`build_inputs` of one case, with only the prediction's mode slots (at most
+    ``k``) instead of ``k`` padded ones: every array holds the values :func:`build_inputs`
+    puts there (the same casts into float64 arrays), only the trailing invalid slots are left
+    out. The built-in metrics ignore those slots, so they give the same values on both (what
+    the env's online scoring relies on when no other metric is registered); a metric that
+    reads the number of slots would not. Falls back to :func:`build_inputs` when the
+    prediction has no mode or the log ends within ``future_steps``.
+    """
+    a = scene.num_agents
+    tr = scene.trajectory
+    t = future_steps
+    s = int(step)
+    lo, hi = s + 1, s + 1 + t
+    srt = None
+    if prediction.trajectories.ndim == 4 and prediction.trajectories.shape[1:] == (a, t, 2):
+        srt = prediction.sorted_by_probability()
+    if srt is None or srt.num_modes < 1 or hi > tr.num_steps:
+        return build_inputs([scene], [prediction], step=step, future_steps=future_steps, k=k,
+                            yaw_min_speed=yaw_min_speed)
+    f64 = np.float64
+    kk = min(k, srt.num_modes)
+    gt_xy = np.empty((1, a, t, 2), f64)
+    gt_xy[0, :, :, 0] = tr.x[:, lo:hi]
+    gt_xy[0, :, :, 1] = tr.y[:, lo:hi]
+    gt_vel = np.empty((1, a, t, 2), f64)
+    gt_vel[0, :, :, 0] = tr.vx[:, lo:hi]
+    gt_vel[0, :, :, 1] = tr.vy[:, lo:hi]
+    gt_valid = np.array(tr.valid[None, :, lo:hi], bool)
+    interesting = np.asarray(scene.interesting_agent)
+    current_xy = np.empty((1, a, 2), f64)
+    current_xy[0, :, 0] = tr.x[:, s]
+    current_xy[0, :, 1] = tr.y[:, s]
+    current_yaw = np.array(tr.yaw[None, :, s], f64)
+    pred_xy = np.array(srt.trajectories[None, :kk], f64)
+    if srt.yaw is not None:
+        pred_yaw = np.array(srt.yaw[None, :kk], f64)
+    else:
+        pred_yaw = estimate_yaw(
+            srt.trajectories[:kk],
+            np.broadcast_to(current_yaw[0], (kk, a)),
+            np.broadcast_to(current_xy[0], (kk, a, 2)),
+            dt=scene.dt,
+            min_speed=yaw_min_speed,
+        ).astype(f64, copy=False)[None]
+    ag = scene.agents
+    return MetricInputs(
+        pred_xy=pred_xy,
+        pred_yaw=pred_yaw,
+        mode_valid=np.ones((1, kk), bool),
+        mode_prob=np.array(srt.probabilities[None, :kk], f64),
+        gt_xy=gt_xy,
+        gt_yaw=np.array(tr.yaw[None, :, lo:hi], f64),
+        gt_vel=gt_vel,
+        gt_valid=gt_valid,
+        target=(np.asarray(scene.tracks_to_predict) & ~interesting & gt_valid[0, :, -1])[None],
+        ego=np.array(interesting[None], bool),
+        length=np.array(ag.length[None], f64),
+        width=np.array(ag.width[None], f64),
+        size_valid=np.array(ag.size_valid[None], bool),
+        types=np.asarray(ag.types, dtype=object)[None],
+        current_xy=current_xy,
+        current_yaw=current_yaw,
+        case_ids=np.array([scene.scene_id], dtype=object),
+        pred_valid=np.array(prediction.valid_agents[None], bool),
+    )
