@@ -33,7 +33,7 @@ BUILTIN_IDS = {
     "constant-velocity-v0", "kinematic-ctra-v0", "thomas-v0", "thomas-marginal-v0",
     "thomas-collision-aware-v0", "thomas-conditional-v0", "ilvm-v0", "scene-transformer-v0",
     "scalar-marginal-v0", "scalar-joint-v0", "heatmap-learned-marginal-v0",
-    "heatmap-learned-joint-v0",
+    "heatmap-learned-joint-v0", "thomas-occupancy-aware-v0",
 }
 #: the ids ``thomas-env train`` trained before the registry carried trainers
 TRAINABLE = {

@@ -7,6 +7,10 @@
   recombination; joint mode k pairs every agent's k-th sample (samples are ranked by the
   probability mass they captured), with probability the mean over agents of the k-th samples'
   normalised masses.
+* ``thomas-occupancy-aware-v0`` (:class:`ThomasOccupancyAwarePredictor`, not in the paper):
+  ``thomas-v0`` with ``sampler="occupancy"``, the opt-in occupancy-aware sampler of
+  :mod:`predictors.thomas.sampling` (same weights; picks 2..K avoid the other agents'
+  first-pick trajectories).
 
 Both load the shipped checkpoint ``predictors/thomas/checkpoints/thomas-v0.pt`` by default and
 any other with ``checkpoint=PATH``; both also return the K per-agent samples as
@@ -31,11 +35,13 @@ from predictors.common.checkpoint import load_checkpoint_model
 from predictors.common.features import SceneFeatures, collate
 from predictors.thomas.config import ThomasConfig
 from predictors.thomas.model import ThomasModel
-from thomas_env.errors import CheckpointError
+from thomas_env.errors import CheckpointError, ConfigError
 from thomas_env.predictor import Predictor
 
 #: the checkpoint shipped with the package
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "thomas-v0.pt"
+#: endpoint samplers of :class:`ThomasPredictor` (``"mr"``: the paper's)
+SAMPLERS = ("mr", "occupancy")
 
 
 def load_model(checkpoint: str | os.PathLike | None = None) -> tuple[ThomasModel, dict]:
@@ -80,17 +86,35 @@ class ThomasPredictor(DevicePlacement, ScenePredictor, Predictor):
             ``model`` is); CUDA where there is none is a ConfigError, never a fallback.
         precision: ``"32"`` (default) or ``"bf16-mixed"`` (the networks under bfloat16
             autocast, :func:`predictors.common.device.autocast_networks`).
+        sampler: ``"mr"`` (default: the paper's miss-rate-optimal sampler, unchanged) or
+            ``"occupancy"`` (the opt-in occupancy-aware variant, a departure from the paper:
+            picks 2..K avoid the other agents' first-pick trajectories;
+            :func:`predictors.thomas.sampling.infer_occupancy`).
+        occupancy: :class:`~predictors.thomas.sampling.OccupancyConfig` (or a dict of its
+            fields) of the variant (default: its defaults).
     """
 
     name = "thomas-v0"
     joint = True
+    #: the sampler used when ``sampler=`` is not given
+    default_sampler = "mr"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, *,
                  model: ThomasModel | None = None, hard: bool | None = None,
                  refine: tuple[int, ...] | None = None, dense: bool = False,
                  oversize: str = "split", max_agents: int | None = None,
                  batch_scenes: int = 16, threads: int | None = None,
-                 device: str | torch.device | None = None, precision: str | None = None) -> None:
+                 device: str | torch.device | None = None, precision: str | None = None,
+                 sampler: str | None = None, occupancy=None) -> None:
+        from predictors.thomas.sampling import OccupancyConfig
+
+        sampler = self.default_sampler if sampler is None else sampler
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        if isinstance(occupancy, dict):
+            occupancy = OccupancyConfig(**occupancy)
+        self.sampler = sampler
+        self.occupancy = occupancy if occupancy is not None else OccupancyConfig()
         self.resolve_for(model, device)  # a bad device fails before the checkpoint is read
         if model is None:
             model, meta = load_model(checkpoint)
@@ -172,7 +196,14 @@ class ThomasPredictor(DevicePlacement, ScenePredictor, Predictor):
         self.model.eval()
         try:
             with self._inference():
-                return self.model.infer(collate(feats).to(self.device), dense=self.dense,
+                batch = collate(feats).to(self.device)
+                if self.sampler == "occupancy":
+                    from predictors.thomas.sampling import infer_occupancy
+
+                    return infer_occupancy(self.model, batch, dense=self.dense,
+                                           refine=self.refine, hard=self.hard,
+                                           joint=self.joint, config=self.occupancy)
+                return self.model.infer(batch, dense=self.dense,
                                         refine=self.refine, hard=self.hard, joint=self.joint)
         finally:
             self.model.train(was_training)
@@ -183,3 +214,12 @@ class ThomasMarginalPredictor(ThomasPredictor):
 
     name = "thomas-marginal-v0"
     joint = False
+
+
+class ThomasOccupancyAwarePredictor(ThomasPredictor):
+    """``thomas-occupancy-aware-v0``: ``thomas-v0`` (same checkpoint, heatmaps and
+    recombination) with the occupancy-aware sampler, ``sampler="occupancy"`` (a departure from
+    the paper, see :mod:`predictors.thomas.sampling`)."""
+
+    name = "thomas-occupancy-aware-v0"
+    default_sampler = "occupancy"
