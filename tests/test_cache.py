@@ -5,8 +5,6 @@ and the device/bench options are wired (``bench train``/``gpu`` run on the CPU).
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -177,20 +175,18 @@ def test_cache_with_a_trainer_that_builds_its_own_samples_is_refused(cache32, ca
 
 
 def _peak(cache_path, steps=3) -> float:
-    code = ("import json, sys; from predictors.common.bench_train import memory_child; "
-            "print(json.dumps(memory_child(sys.argv[1], int(sys.argv[2]), 'cpu', '32')))")
-    r = subprocess.run([sys.executable, "-c", code, f"cache:{cache_path}", str(steps)],
-                       capture_output=True, text=True, check=True,
-                       env={**__import__("os").environ, "THOMAS_BENCH_THREADS": "1"})
-    return json.loads(r.stdout.strip().splitlines()[-1])["peak_mib"]
+    from predictors.common.bench_train import measure_memory
+
+    return measure_memory(f"cache:{cache_path}", steps, "cpu", "32")["peak_mib"]
 
 
-def test_training_memory_does_not_grow_with_the_cache(cache32, tmp_path):
+def test_training_memory_does_not_grow_with_the_cache(cache32, tmp_path, monkeypatch):
     """8x the scenes in the cache, same steps: peak memory within 20 % (nothing is held per
     scene but the index)."""
     big = tmp_path / "big"
     build_cache(None, big, feature_config(), split="train", max_scenes=256, workers=1,
                 progress=False)
+    monkeypatch.setenv("THOMAS_BENCH_THREADS", "1")  # the child processes' torch threads
     small, large = _peak(cache32), _peak(big)
     assert large <= 1.2 * small, (small, large)
 

@@ -7,8 +7,8 @@ otherwise), in four ways:
 
 * ``memory``: the scenes held in memory, samples built in the training process;
 * ``memory_workers``: the same with ``W`` DataLoader worker processes building the samples;
-* ``cache``: read from a feature cache of the same scenes (:mod:`predictors.common.cache`,
-  built here into a temporary folder), samples finished in the training process;
+* ``cache``: read from a feature cache (:mod:`predictors.common.cache`) of the whole split built
+  here in a temporary folder, its first N scenes; samples finished in the training process;
 * ``cache_workers``: the cache with ``W`` workers.
 
 ``W`` is ``max(1, cores - 1)`` at most 4. Each way reports ``scenes_per_s`` (scenes of the
@@ -89,7 +89,9 @@ def memory_child(source: str, steps: int, device: str, precision: str) -> dict:
     return {"scenes": len(scenes), "steps": steps, "peak_mib": peak_rss_mib()}
 
 
-def _measure_memory(source: str, steps: int, device: str, precision: str) -> dict:
+def measure_memory(source: str, steps: int, device: str, precision: str) -> dict:
+    """:func:`memory_child` of ``source`` in a fresh Python process (so that its peak memory is
+    its own); returns the child's dict."""
     cmd = [sys.executable, "-c",
            "import json, sys; from predictors.common.bench_train import memory_child; "
            "print(json.dumps(memory_child(sys.argv[1], int(sys.argv[2]), sys.argv[3], "
@@ -132,9 +134,13 @@ def run(quick: bool = False, device: str = "cpu", precision: str = "32",
     with tempfile.TemporaryDirectory(prefix="thomas-bench-train-") as tmpdir:
         tmp = Path(tmpdir)
         scenes = list(load_scenes(None, split="train", max_cases=n))
-        build_cache(None, tmp / "cache", feature_config(), split="train", max_scenes=n,
+        # one cache of the whole bundled train split: its first n scenes (load order, as
+        # ``scenes``) for the epochs, all of it for the memory runs
+        full = tmp / "full-cache"
+        print("bench train: caching the bundled train split", file=sys.stderr, flush=True)
+        build_cache(None, full, feature_config(), split="train", workers=workers,
                     predictor="thomas-v0", progress=False)
-        cache = FeatureCache(tmp / "cache")
+        cache = FeatureCache(full, limit=n)
         ways = {
             "memory": (scenes, 0),
             "memory_workers": (scenes, workers),
@@ -147,11 +153,6 @@ def run(quick: bool = False, device: str = "cpu", precision: str = "32",
             out["ways"][name] = _epoch(src, device=str(dev), precision=precision, workers=w)
         losses = [w["loss"] for w in out["ways"].values()]
         out["losses_equal"] = all(x == losses[0] for x in losses)
-        full = tmp / "full-cache"
-        print("bench train: caching the bundled train split for the memory runs",
-              file=sys.stderr, flush=True)
-        build_cache(None, full, feature_config(), split="train", workers=workers,
-                    predictor="thomas-v0", progress=False)
         sources = {"cache_bundled": f"cache:{full}", "scenes_bundled": "scenes:6000"}
         if quick:
             sources["scenes_bundled"] = "scenes:600"
@@ -161,7 +162,7 @@ def run(quick: bool = False, device: str = "cpu", precision: str = "32",
         for name, src in sources.items():
             print(f"bench train: peak memory of {steps} steps, {name}", file=sys.stderr,
                   flush=True)
-            out["memory"][name] = _measure_memory(src, steps, str(dev), precision)
+            out["memory"][name] = measure_memory(src, steps, str(dev), precision)
         if data is not None:
             out["memory"]["cache_data"]["data"] = str(data)
             out["memory_ratio"] = (out["memory"]["cache_data"]["peak_mib"]

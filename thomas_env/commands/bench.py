@@ -20,7 +20,7 @@ import json
 
 import typer
 
-from thomas_env.commands.options import device_option, precision_option
+from thomas_env.commands.options import device_option, precision_option, resolve_device_option
 from thomas_env.errors import ConfigError
 
 #: bench name -> module implementing ``run`` and ``format_result``.
@@ -63,13 +63,8 @@ def register(app: typer.Typer) -> None:
             elif value is not None:
                 raise ConfigError(f"bench {name} does not take --{key}")
         if "device" in kwargs:
-            from predictors.common.device import announce, check_precision, resolve_device
-
-            dev = resolve_device(kwargs["device"])
-            prec = check_precision(kwargs.get("precision"), dev)
-            announce(dev, prec, f"bench {name}")
-            kwargs["device"] = str(dev)
-            kwargs["precision"] = prec
+            kwargs["device"], kwargs["precision"] = resolve_device_option(
+                kwargs["device"], kwargs.get("precision"), f"bench {name}")
         result = mod.run(**kwargs)
         if json_out:
             typer.echo(json.dumps(result, indent=None, sort_keys=False))

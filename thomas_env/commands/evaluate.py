@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from thomas_env.commands.options import device_option, precision_option
+from thomas_env.commands.options import device_option, precision_option, resolve_device_option
 from thomas_env.errors import ConfigError, ThomasEnvError
 
 DATA_HELP = (
@@ -106,17 +106,6 @@ def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
             pass
         out.append(p)
     return out
-
-
-def resolve_device_option(device: str, precision: str, what: str) -> tuple[str, str]:
-    """``--device`` / ``--precision`` resolved (:mod:`predictors.common.device`) and announced
-    on stderr; returns the device as a string (``"cpu"``, ``"cuda:0"``) and the precision."""
-    from predictors.common.device import announce, check_precision, resolve_device
-
-    dev = resolve_device(device)
-    prec = check_precision(precision, dev)
-    announce(dev, prec, what)
-    return str(dev), prec
 
 
 def check_out_dir(out: Path | None, option: str = "--out") -> None:

@@ -17,3 +17,14 @@ def precision_option(default: str | None = "32"):
     """``--precision 32|bf16-mixed``."""
     return typer.Option(default, "--precision",
                         help="32 or bf16-mixed (bfloat16 autocast; GPUs of Ampere or newer).")
+
+
+def resolve_device_option(device: str, precision: str, what: str) -> tuple[str, str]:
+    """``--device`` / ``--precision`` resolved (:mod:`predictors.common.device`) and announced
+    on stderr; returns the device as a string (``"cpu"``, ``"cuda:0"``) and the precision."""
+    from predictors.common.device import announce, check_precision, resolve_device
+
+    dev = resolve_device(device)
+    prec = check_precision(precision, dev)
+    announce(dev, prec, what)
+    return str(dev), prec

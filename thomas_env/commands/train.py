@@ -203,10 +203,9 @@ def cache_feature_config(predictor_id: str):
         ConfigError: no trainer, or a trainer without feature caches (it builds its own
             samples, e.g. ``thomas-conditional-v0``).
     """
-    ep = TRAINERS.get(predictor_id)
-    get_trainer(predictor_id)  # names the known ids when there is none
-    mod = importlib.import_module(ep.partition(":")[0])
-    fn = getattr(mod, "feature_config", None)
+    get_trainer(predictor_id)  # imports the trainer's module; names the known ids if none
+    module = sys.modules[TRAINERS[predictor_id].partition(":")[0]]
+    fn = getattr(module, "feature_config", None)
     if fn is None:
         raise ConfigError(f"{predictor_id}: its trainer builds its own training samples and "
                           "cannot use a feature cache; train it from scenes (--data)")

@@ -21,7 +21,6 @@ without an ego (or whose ego has no valid future step) is invalid for EgoCollisi
 from __future__ import annotations
 
 import dataclasses
-import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -79,10 +78,6 @@ class MetricSpec:
 #: name -> :class:`MetricSpec` (callable as ``METRICS[name](inputs, config)``)
 METRICS: dict[str, MetricSpec] = {}
 
-#: kept for code that clears it; the intermediates now live on the inputs objects (_memo)
-_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def register_metric(name: str, fn: MetricFn, *, unit: str = "m", kind: str = "joint",
                     direction: str = "lower", leaderboard: str | None = None,
                     paper: str | None = None, table: bool = False, description: str = "",
@@ -133,7 +128,6 @@ def _memo(inputs: MetricInputs, key: tuple, make: Callable[[], object]):
 
 def _forget(inputs: MetricInputs) -> None:
     inputs.__dict__.pop(_MEMO, None)
-    _CACHE.pop(inputs, None)
 
 
 # ---------------------------------------------------------------- intermediates
