@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from scenarios.config import SCENARIOS, ScenarioConfig, SpawnLane, get_scenario
+from scenarios.config import SCENARIOS, Crossing, Realism, ScenarioConfig, SpawnLane, get_scenario
 
 #: Scenario types of the bundled default data.
 DEFAULT_SCENARIOS = ("highway-v0", "merge-v0", "roundabout-v0", "intersection-v0")
@@ -60,6 +60,16 @@ DEFAULT_DATA: tuple[SplitSpec, ...] = tuple(
 )
 
 
+#: The realistic data set (:class:`~scenarios.config.Realism`), generated on demand with
+#: ``thomas-env generate --realistic --out DIR``: the layout, scenario types and case counts of
+#: :data:`DEFAULT_DATA`, train seeds 13, 23, 33, 43 and validation seeds 14, 24, 34, 44.
+REALISTIC_DATA: tuple[SplitSpec, ...] = tuple(
+    SplitSpec(sid, split, n, 10 * (k + 1) + (3 if split == "train" else 4))
+    for k, sid in enumerate(DEFAULT_SCENARIOS)
+    for split, n in (("train", DEFAULT_TRAIN_CASES), ("val", DEFAULT_VAL_CASES))
+)
+
+
 def default_data_dir() -> Path:
     """The bundled default data folder (``maps/``, ``train/``, ``val/``), inside the package."""
     return Path(__file__).resolve().parent / "data"
@@ -89,7 +99,10 @@ __all__ = [
     "DEFAULT_SCENARIOS",
     "DEFAULT_TRAIN_CASES",
     "DEFAULT_VAL_CASES",
+    "REALISTIC_DATA",
     "SCENARIOS",
+    "Crossing",
+    "Realism",
     "ScenarioConfig",
     "SpawnLane",
     "SplitSpec",

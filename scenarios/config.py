@@ -72,6 +72,101 @@ class SpawnLane:
 
 
 @dataclass(frozen=True)
+class Crossing:
+    """A crosswalk of a two-way leg: pedestrians and cyclists cross here (realistic traffic).
+
+    Attributes:
+        inbound: highway-env lane index of the leg's lane towards the junction.
+        outbound: the leg's lane away from the junction, beside ``inbound``.
+        s: where the crosswalk crosses ``inbound``, as a distance along it [m] (the outbound
+            lane is crossed at the same point).
+    """
+
+    inbound: tuple[str, str, int]
+    outbound: tuple[str, str, int]
+    s: float  # [m]
+
+
+@dataclass(frozen=True)
+class Realism:
+    """What makes generated traffic look like real traffic (``thomas-env generate
+    --realistic``); the defaults are documented, with their sources, in ``docs/data.md``
+    ("Realistic traffic"). Off (``None``) for the bundled default data.
+
+    Every range is a uniform draw per vehicle (``(low, high)``) from the episode's generator.
+
+    Attributes:
+        time_gap: IDM time gap ``T`` [s].
+        min_gap: IDM standstill gap ``s0`` (bumper to bumper) [m].
+        comfort_acc: IDM acceleration ``a`` [m/s2].
+        comfort_dec: IDM comfortable deceleration ``b`` [m/s2] (positive).
+        speed_factor: factor on the lane's target speed.
+        politeness: MOBIL politeness.
+        car_length, car_width: passenger car size [m] (normal: mean, std, clipped to
+            mean +- 2.5 std).
+        large_fraction: share of vans and trucks among moving vehicles.
+        large_length, large_width: their size range [m].
+        stop_probability: share of vehicles that stop at a stop line (the end of a
+            ``ScenarioConfig.stop_lanes`` lane) before going on.
+        stop_dwell: how long they stand there [s].
+        parked_occupancy: share of roadside parking slots (along
+            ``ScenarioConfig.parking_lanes``) that hold a parked car.
+        pedestrian_rate, cyclist_rate: arrivals per crossing [1/s] over the episode.
+        pedestrian_speed, cyclist_speed: walking / riding speed [m/s].
+        position_noise: std of the tracker's position error [m] (AR(1) in time).
+        heading_noise: std of its heading error [rad].
+        velocity_noise: std of its velocity error [m/s].
+        noise_correlation: AR(1) coefficient of the errors from one 0.1 s frame to the next.
+        max_agents: most agents in one case (real cases often hold 10 to 27).
+    """
+
+    time_gap: tuple[float, float] = (1.0, 2.0)  # [s]
+    min_gap: tuple[float, float] = (1.5, 4.0)  # [m]
+    comfort_acc: tuple[float, float] = (1.0, 2.5)  # [m/s2]
+    comfort_dec: tuple[float, float] = (2.0, 4.0)  # [m/s2]
+    speed_factor: tuple[float, float] = (0.85, 1.1)
+    politeness: tuple[float, float] = (0.0, 0.5)
+    car_length: tuple[float, float] = (4.5, 0.35)  # [m] mean, std
+    car_width: tuple[float, float] = (1.8, 0.08)  # [m] mean, std
+    large_fraction: float = 0.06
+    large_length: tuple[float, float] = (6.0, 10.0)  # [m]
+    large_width: tuple[float, float] = (2.1, 2.5)  # [m]
+    stop_probability: float = 0.35
+    stop_dwell: tuple[float, float] = (0.5, 3.0)  # [s]
+    parked_occupancy: float = 0.2
+    pedestrian_rate: float = 0.03  # [1/s] per crossing
+    cyclist_rate: float = 0.01  # [1/s] per crossing
+    pedestrian_speed: tuple[float, float] = (1.0, 1.6)  # [m/s]
+    cyclist_speed: tuple[float, float] = (3.0, 5.5)  # [m/s]
+    position_noise: float = 0.05  # [m]
+    heading_noise: float = 0.01  # [rad]
+    velocity_noise: float = 0.05  # [m/s]
+    noise_correlation: float = 0.8
+    max_agents: int = 24
+
+    def __post_init__(self) -> None:
+        for name in ("time_gap", "min_gap", "comfort_acc", "comfort_dec", "speed_factor",
+                     "politeness", "large_length", "large_width", "stop_dwell",
+                     "pedestrian_speed", "cyclist_speed"):
+            lo, hi = getattr(self, name)
+            if not 0.0 <= lo <= hi:
+                raise ConfigError(f"Realism.{name} must be a range 0 <= low <= high, got "
+                                  f"{(lo, hi)}")
+        for name in ("large_fraction", "stop_probability", "parked_occupancy"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"Realism.{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("pedestrian_rate", "cyclist_rate", "position_noise", "heading_noise",
+                     "velocity_noise"):
+            if getattr(self, name) < 0.0:
+                raise ConfigError(f"Realism.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ConfigError("Realism.noise_correlation must be in [0, 1), got "
+                              f"{self.noise_correlation}")
+        if self.max_agents < 2:
+            raise ConfigError(f"Realism.max_agents must be >= 2, got {self.max_agents}")
+
+
+@dataclass(frozen=True)
 class ScenarioConfig:
     """How one scenario is simulated, recorded, cut into cases and exported as a map.
 
@@ -102,6 +197,11 @@ class ScenarioConfig:
             their start [m] (``highway-v0``'s lanes are 10 km long); ``None``: no clip.
         curve_step: spacing of bound points on curved lanes [m].
         lanelet_subtype: lanelet2 subtype of the exported lanelets.
+        parking_lanes: realistic traffic only: lanes along whose right edge cars park, as
+            ``(lane index, s from, s to)`` with ``s`` along the lane [m].
+        crossings: realistic traffic only: crosswalks (:class:`Crossing`).
+        stop_lanes: realistic traffic only: lanes at whose end some vehicles stop for a
+            while (``Realism.stop_probability``).
     """
 
     scenario_id: str
@@ -126,6 +226,9 @@ class ScenarioConfig:
     lane_clip: float | None = None  # [m]
     curve_step: float = 2.0  # [m]
     lanelet_subtype: str = "road"
+    parking_lanes: tuple = ()
+    crossings: tuple[Crossing, ...] = ()
+    stop_lanes: tuple = ()
 
     def __post_init__(self) -> None:
         if self.simulation_frequency < 10 or self.simulation_frequency % 10:
@@ -168,6 +271,12 @@ _INTERSECTION = ScenarioConfig(
         for k in range(4)
     ),
     lanelet_max_length=30.0,
+    # each leg: 100 m in and out; no parking within 20 m of the junction (crosswalk, corner)
+    parking_lanes=tuple(p for k in range(4) for p in (
+        ((f"o{k}", f"ir{k}", 0), 0.0, 80.0), ((f"il{k}", f"o{k}", 0), 20.0, 100.0))),
+    crossings=tuple(Crossing((f"o{k}", f"ir{k}", 0), (f"il{k}", f"o{k}", 0), 94.0)
+                    for k in range(4)),
+    stop_lanes=tuple((f"o{k}", f"ir{k}", 0) for k in range(4)),
 )
 
 #: scenario id -> config.
@@ -220,6 +329,13 @@ SCENARIOS: dict[str, ScenarioConfig] = {
             for leg in ("s", "e", "n", "w")
         ),
         lanelet_max_length=30.0,
+        # the straight 90 m of each leg; the crosswalk 5 m before the entry's curve
+        parking_lanes=tuple(p for leg in ("s", "e", "n", "w") for p in (
+            ((f"{leg}er", f"{leg}es", 0), 0.0, 75.0),
+            ((f"{leg}xs", f"{leg}xr", 0), 15.0, 90.0))),
+        crossings=tuple(Crossing((f"{leg}er", f"{leg}es", 0), (f"{leg}xs", f"{leg}xr", 0),
+                                 85.0) for leg in ("s", "e", "n", "w")),
+        stop_lanes=tuple((f"{leg}es", f"{leg}e", 0) for leg in ("s", "e", "n", "w")),
     ),
     "intersection-v0": _INTERSECTION,
     "intersection-multi-agent-v0": replace(

@@ -24,7 +24,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from scenarios import DEFAULT_DATA, DEFAULT_SCENARIOS, SplitSpec, default_data_dir
+from scenarios import (
+    DEFAULT_DATA,
+    DEFAULT_SCENARIOS,
+    REALISTIC_DATA,
+    SplitSpec,
+    default_data_dir,
+)
 from scenarios.config import get_scenario
 from thomas_env.errors import ConfigError
 
@@ -112,6 +118,7 @@ class _Job:
     split: str
     compress: bool
     label: str
+    realistic: bool = False
 
 
 def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
@@ -120,6 +127,7 @@ def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
     Runs in a worker process (see :func:`_run_jobs`); progress goes to ``queue`` as
     ``(label, done, total)``.
     """
+    from scenarios.config import Realism
     from scenarios.highway import generate_scenes
 
     def progress(done: int, total: int) -> None:
@@ -127,7 +135,8 @@ def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
             queue.put((job.label, done, total))
 
     scenes, lanes = generate_scenes(job.scenario, job.cases, job.seed, split=job.split,
-                                    progress=progress)
+                                    progress=progress,
+                                    realism=Realism() if job.realistic else None)
     with tempfile.TemporaryDirectory() as tmp:
         mp = Path(tmp) / "map.osm"
         cp = Path(tmp) / f"cases.csv{'.gz' if job.compress else ''}"
@@ -248,8 +257,10 @@ def generate_files(
     split: str = "train",
     compress: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    realistic: bool = False,
 ) -> list[dict]:
-    """Generate ``cases`` cases of ``scenario`` and write the map and the case file.
+    """Generate ``cases`` cases of ``scenario`` and write the map and the case file
+    (``realistic``: with :class:`~scenarios.config.Realism`'s traffic).
 
     Writes ``out/maps/<scenario>.osm`` and ``out/<split>/<scenario>_<split>.csv`` (``.csv.gz``
     with ``compress``). The simulation runs in a worker process with a pinned numpy
@@ -267,7 +278,8 @@ def generate_files(
         raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     if cases < 0:
         raise ConfigError(f"cases must be >= 0, got {cases}")
-    job = _Job(scenario, int(cases), int(seed), split, bool(compress), scenario)
+    job = _Job(scenario, int(cases), int(seed), split, bool(compress), scenario,
+               bool(realistic))
     cb = None if progress is None else (lambda _label, done, total: progress(done, total))
     (map_bytes, case_bytes, stats), = _run_jobs([job], 1, cb)
     mp = map_path(out, scenario)
@@ -283,18 +295,24 @@ def generate_default(
     specs: tuple[SplitSpec, ...] | None = None,
     workers: int | None = None,
     progress: Callable[[SplitSpec, int, int], None] | None = None,
+    realistic: bool = False,
 ) -> list[dict]:
     """Regenerate the bundled default data (:data:`scenarios.DEFAULT_DATA`, or ``specs`` of
-    it) under ``out`` (default: :func:`scenarios.default_data_dir`, in place).
+    it) under ``out`` (default: :func:`scenarios.default_data_dir`, in place); with
+    ``realistic``, the realistic data set instead (:data:`scenarios.REALISTIC_DATA` unless
+    ``specs`` are given; ``out`` is then required).
 
     The files are generated in ``workers`` processes (default: the available cores), each with
     a pinned numpy (:data:`DISABLED_CPU_FEATURES`); the bytes do not depend on the number of
     workers. Returns the files written, each map once (a scenario's train and val files share
     its map, which is written once).
     """
+    if realistic and out is None:
+        raise ConfigError("the realistic data set is not bundled: give an output folder")
     out = default_data_dir() if out is None else Path(out)
-    specs = DEFAULT_DATA if specs is None else tuple(specs)
-    jobs = [_Job(s.scenario, s.cases, s.seed, s.split, True, s.relpath) for s in specs]
+    specs = (REALISTIC_DATA if realistic else DEFAULT_DATA) if specs is None else tuple(specs)
+    jobs = [_Job(s.scenario, s.cases, s.seed, s.split, True, s.relpath, bool(realistic))
+            for s in specs]
     by_label = {s.relpath: s for s in specs}
     cb = None if progress is None else (
         lambda label, done, total: progress(by_label[label], done, total))

@@ -38,16 +38,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers the highway-env environments)
 import numpy as np
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.regulation import RegulatedRoad
-from highway_env.vehicle.behavior import IDMVehicle
 
 from scenarios.config import ScenarioConfig, get_scenario
+from scenarios.drivers import Driver
+from scenarios.traffic import (
+    RealisticDriver,
+    add_tracker_noise,
+    crossing_users,
+    parked_cars,
+    personalise,
+)
 from thomas_env.datatypes import (
     DT,
     FUTURE_STEPS,
@@ -70,34 +77,6 @@ EPISODE_SEED_STRIDE = 100_000
 CENTERLINE_POINTS = 10
 SUCCESSOR_TOL = 1.0  # [m] lane end to lane start distance for a successor relation
 NEIGHBOUR_TOL = 0.05  # [m] shared-bound mismatch allowed between neighbour lanes
-
-
-class Driver(IDMVehicle):
-    """highway-env's IDM + MOBIL vehicle with its parameters pinned (see the module docstring).
-
-    The values are highway-env 1.12's ``IDMVehicle`` defaults; scenarios override them per
-    vehicle (``ScenarioConfig.idm``) as instance attributes.
-    """
-
-    ACC_MAX = 6.0  # [m/s2]
-    COMFORT_ACC_MAX = 3.0  # [m/s2]
-    COMFORT_ACC_MIN = -5.0  # [m/s2]
-    DISTANCE_WANTED = 5.0 + IDMVehicle.LENGTH  # [m]
-    TIME_WANTED = 1.5  # [s]
-    DELTA = 4.0
-    DELTA_RANGE = [3.5, 4.5]
-    POLITENESS = 0.0
-    LANE_CHANGE_MIN_ACC_GAIN = 0.2  # [m/s2]
-    LANE_CHANGE_MAX_BRAKING_IMPOSED = 2.0  # [m/s2]
-    LANE_CHANGE_DELAY = 1.0  # [s]
-
-    def step(self, dt: float) -> None:
-        """highway-env's step, except that the speed never goes below zero: highway-env's IDM
-        lets a vehicle stopped too close behind another one (or yielding) roll backwards,
-        which drivers in traffic do not do."""
-        super().step(dt)
-        if self.speed < 0.0:
-            self.speed = 0.0
 
 
 class _Regulated(RegulatedRoad):
@@ -338,6 +317,7 @@ class Rollout:
         crash_frame: (N,) frame at which the vehicle crashed (and was removed), -1 if never.
         egos: indices of the controlled vehicles.
         seed: the reset seed.
+        types: (N,) agent types (``car``, ``pedestrian/bicycle``); None: all cars.
     """
 
     x: np.ndarray
@@ -351,6 +331,7 @@ class Rollout:
     crash_frame: np.ndarray
     egos: tuple
     seed: int
+    types: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -366,8 +347,17 @@ def make_env(cfg: ScenarioConfig):
         return gym.make(cfg.env_id, config=cfg.env_config_dict)
 
 
-def _to_driver(v, cfg: ScenarioConfig):
-    d = Driver.create_from(v)
+def _driver_class(realism):
+    return Driver if realism is None else RealisticDriver
+
+
+def _personalise(d, cfg: ScenarioConfig, realism) -> None:
+    if realism is not None:
+        personalise(d, d.road.np_random, realism, cfg)
+
+
+def _to_driver(v, cfg: ScenarioConfig, realism=None):
+    d = _driver_class(realism).create_from(v)
     if "DELTA" in vars(v):
         d.DELTA = v.DELTA
     for name, value in cfg.idm:
@@ -375,10 +365,11 @@ def _to_driver(v, cfg: ScenarioConfig):
     d.enable_lane_change = cfg.lane_change
     if hasattr(v, "color"):
         d.color = v.color
+    _personalise(d, cfg, realism)
     return d
 
 
-def _reset(env, cfg: ScenarioConfig, seed: int):
+def _reset(env, cfg: ScenarioConfig, seed: int, realism=None):
     """Reset, make every vehicle a :class:`Driver`, install the regulation; returns unwrapped."""
     import warnings
 
@@ -390,7 +381,7 @@ def _reset(env, cfg: ScenarioConfig, seed: int):
     egos = list(u.controlled_vehicles)
     new = []
     for v in road.vehicles:
-        d = _to_driver(v, cfg)
+        d = _to_driver(v, cfg, realism)
         if v in egos:
             egos[egos.index(v)] = d
         new.append(d)
@@ -408,7 +399,7 @@ def _reset(env, cfg: ScenarioConfig, seed: int):
     return u
 
 
-def _spawn(u, cfg: ScenarioConfig) -> None:
+def _spawn(u, cfg: ScenarioConfig, realism=None) -> None:
     road = u.road
     rng = u.np_random
     for sp in cfg.spawns:
@@ -423,19 +414,23 @@ def _spawn(u, cfg: ScenarioConfig) -> None:
         pos = lane.position(s, 0.0)
         if any(np.hypot(*(v.position - pos)) < sp.min_gap for v in road.vehicles):
             continue
-        v = Driver.make_on_lane(road, sp.lane, longitudinal=s, speed=speed)
+        v = _driver_class(realism).make_on_lane(road, sp.lane, longitudinal=s, speed=speed)
         if dest is not None:
             v.plan_route_to(dest)
         v.randomize_behavior()
         for name, value in cfg.idm:
             setattr(v, name, value)
         v.enable_lane_change = cfg.lane_change
+        _personalise(v, cfg, realism)
         road.vehicles.append(v)
 
 
-def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport) -> Rollout:
-    """Run one episode and record every vehicle every 0.1 s (see the module docstring)."""
-    u = _reset(env, cfg, seed)
+def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport,
+            realism=None) -> Rollout:
+    """Run one episode and record every vehicle every 0.1 s (see the module docstring);
+    ``realism`` (a :class:`~scenarios.config.Realism`) adds what :mod:`scenarios.traffic`
+    describes."""
+    u = _reset(env, cfg, seed, realism)
     road = u.road
     substeps = cfg.simulation_frequency // 10
     dt = 1.0 / cfg.simulation_frequency
@@ -481,7 +476,7 @@ def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport) -> Rollout:
             keep.append(v)
         if len(keep) != len(road.vehicles):
             road.vehicles = keep
-        _spawn(u, cfg)
+        _spawn(u, cfg, realism)
         record(frame)
         if not any(any(e is v for v in road.vehicles) for e in egos):
             break
@@ -506,12 +501,62 @@ def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport) -> Rollout:
     cf = np.full(n, -1, dtype=np.int64)
     for t, fr in crash.items():
         cf[t] = fr
-    return Rollout(
+    ro = Rollout(
         x=grid["x"], y=grid["y"], yaw=grid["yaw"], vx=grid["vx"], vy=grid["vy"], valid=valid,
         length=size[:, 0], width=size[:, 1], crash_frame=cf,
         egos=tuple(getattr(e, attr) for e in egos if getattr(e, attr, None) is not None),
         seed=int(seed),
     )
+    if realism is not None:
+        ro = _realistic(ro, road.network, cfg, realism)
+    return ro
+
+
+def _realistic(ro: Rollout, network, cfg: ScenarioConfig, realism) -> Rollout:
+    """The rollout with parked cars, pedestrians and cyclists added, and tracker noise
+    (:mod:`scenarios.traffic`); draws from generators seeded by the episode seed."""
+    rng = np.random.default_rng([ro.seed, 2])
+    f = ro.num_frames
+    parked = parked_cars(network, cfg, realism, rng)
+    # the recorded vehicles back in highway-env's frame, for the crosswalk gaps
+    users = crossing_users(network, cfg, realism, rng, ro.x, -ro.y, ro.valid, ro.length,
+                           FRAME_DT)
+    n_new = len(parked) + len(users)
+    x = np.zeros((n_new, f))
+    y = np.zeros((n_new, f))
+    yaw = np.zeros((n_new, f))
+    vx = np.zeros((n_new, f))
+    vy = np.zeros((n_new, f))
+    valid = np.zeros((n_new, f), dtype=bool)
+    length = np.zeros(n_new)
+    width = np.zeros(n_new)
+    for i, p in enumerate(parked):
+        x[i], y[i], yaw[i] = p.x, -p.y, wrap_angle(-p.heading)
+        valid[i] = True
+        length[i], width[i] = p.length, p.width
+    for j, user in enumerate(users):
+        i = len(parked) + j
+        on = np.flatnonzero(user.valid)  # one contiguous stretch of frames
+        a, b = int(on[0]), int(on[-1]) + 1
+        x[i, a:b], y[i, a:b] = user.xy[a:b, 0], -user.xy[a:b, 1]
+        if b - a > 1:  # velocities of the path itself (never across its ends)
+            vx[i, a:b] = np.gradient(x[i, a:b]) / FRAME_DT
+            vy[i, a:b] = np.gradient(y[i, a:b]) / FRAME_DT
+        valid[i] = user.valid
+    types = np.asarray(["car"] * ro.x.shape[0] + ["car"] * len(parked)
+                       + ["pedestrian/bicycle"] * len(users), dtype="<U24")
+    out = Rollout(
+        x=np.concatenate([ro.x, x]), y=np.concatenate([ro.y, y]),
+        yaw=np.concatenate([ro.yaw, yaw]), vx=np.concatenate([ro.vx, vx]),
+        vy=np.concatenate([ro.vy, vy]), valid=np.concatenate([ro.valid, valid]),
+        length=np.concatenate([ro.length, length]), width=np.concatenate([ro.width, width]),
+        crash_frame=np.concatenate([ro.crash_frame, np.full(n_new, -1, dtype=np.int64)]),
+        egos=ro.egos, seed=ro.seed, types=types,
+    )
+    add_tracker_noise(out.x, out.y, out.yaw, out.vx, out.vy, out.valid, realism,
+                      np.random.default_rng([ro.seed, 3]))
+    out.yaw[:] = np.where(out.valid, wrap_angle(out.yaw), 0.0)
+    return out
 
 
 def cut_cases(ro: Rollout, cfg: ScenarioConfig, lanes: LaneGraph, *, split: str = "",
@@ -538,13 +583,16 @@ def cut_cases(ro: Rollout, cfg: ScenarioConfig, lanes: LaneGraph, *, split: str 
             cf = ro.crash_frame[sel]
             if ((cf >= t0) & (cf < t0 + CASE_FRAMES + CRASH_MARGIN)).any():
                 continue
-            # ttp by INTERACTION's rule (present at frames 10 and 40), nearest max_predict
-            ttp_sel = ro.valid[sel, tc] & ro.valid[sel, t0 + CASE_FRAMES - 1]
+            vulnerable = (np.zeros(len(sel), dtype=bool) if ro.types is None
+                          else ro.types[sel] == "pedestrian/bicycle")
+            # ttp by INTERACTION's rule (present at frames 10 and 40, not a pedestrian or
+            # bicycle), nearest max_predict
+            ttp_sel = ro.valid[sel, tc] & ro.valid[sel, t0 + CASE_FRAMES - 1] & ~vulnerable
             keep = np.flatnonzero(ttp_sel)[: cfg.max_predict]
             ttp_sel = np.zeros(len(sel), dtype=bool)
             ttp_sel[keep] = True
             srt = np.argsort(sel, kind="stable")
-            sel, ttp_sel = sel[srt], ttp_sel[srt]
+            sel, ttp_sel, vulnerable = sel[srt], ttp_sel[srt], vulnerable[srt]
             a = len(sel)
             v = ro.valid[sel, win]
             z = np.where(v, 1.0, 0.0)
@@ -554,12 +602,15 @@ def cut_cases(ro: Rollout, cfg: ScenarioConfig, lanes: LaneGraph, *, split: str 
                 timestamps_ms=(np.arange(CASE_FRAMES, dtype=np.int64) + 1) * FRAME_MS,
             )
             agents = Agents(
-                ids=np.asarray([str(i + 1) for i in sel.tolist()]),
-                types=np.asarray(["car"] * a, dtype="<U24"),
-                length=ro.length[sel].copy(),
-                width=ro.width[sel].copy(),
-                size_valid=np.ones(a, dtype=bool),
-                heading_valid=np.ones(a, dtype=bool),
+                ids=np.asarray([f"P{i + 1}" if p else str(i + 1)
+                                for i, p in zip(sel.tolist(), vulnerable.tolist(),
+                                                strict=True)]),
+                types=(np.asarray(["car"] * a, dtype="<U24") if ro.types is None
+                       else ro.types[sel].copy()),
+                length=np.where(vulnerable, 0.0, ro.length[sel]),
+                width=np.where(vulnerable, 0.0, ro.width[sel]),
+                size_valid=~vulnerable,
+                heading_valid=~vulnerable,
             )
             scenes.append(Scene(
                 agents=agents,
@@ -600,6 +651,7 @@ def generate_scenes(
     split: str = "",
     progress: Callable[[int, int], None] | None = None,
     stats: dict | None = None,
+    realism=None,
 ) -> tuple[list[Scene], LaneGraph]:
     """Generate ``num_cases`` cases of a scenario, deterministically from ``seed``.
 
@@ -611,6 +663,9 @@ def generate_scenes(
         progress: called as ``progress(cases_so_far, num_cases)`` after each episode.
         stats: if given, filled with ``episodes``, ``frames`` (simulated 0.1 s frames),
             ``crashes`` (vehicles removed after a crash) and ``vehicles``.
+        realism: a :class:`~scenarios.config.Realism` for realistic traffic
+            (:mod:`scenarios.traffic`; its ``max_agents`` replaces the scenario's); None: the
+            plain IDM/MOBIL traffic of the bundled default data.
 
     Returns:
         ``(scenes, lanes)``: 40-step scenes (``history_steps = 10``, case ids 1..num_cases)
@@ -623,6 +678,8 @@ def generate_scenes(
     scenario_id = cfg.scenario_id
     if num_cases < 0:
         raise ConfigError(f"num_cases must be >= 0, got {num_cases}")
+    if realism is not None:
+        cfg = replace(cfg, max_agents=max(realism.max_agents, cfg.min_full_agents))
     env = make_env(cfg)
     export = scenario_lanes(cfg, env)
     scenes: list[Scene] = []
@@ -634,7 +691,7 @@ def generate_scenes(
             raise ConfigError(
                 f"{scenario_id}: only {len(scenes)} cases after {e} episodes (seed {seed})"
             )
-        ro = rollout(env, cfg, episode_seed(seed, e), export)
+        ro = rollout(env, cfg, episode_seed(seed, e), export, realism)
         e += 1
         st["episodes"] += 1
         st["frames"] += ro.num_frames

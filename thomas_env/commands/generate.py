@@ -6,6 +6,10 @@
 * ``thomas-env generate --default [--out DIR]`` regenerates the bundled default data
   (:data:`scenarios.DEFAULT_DATA`: train and val splits of four scenario types, fixed seeds)
   byte for byte; without ``--out`` it rewrites the bundled folder in place.
+* ``thomas-env generate --realistic --out DIR`` writes the realistic data set
+  (:data:`scenarios.REALISTIC_DATA`: the default layout with :class:`scenarios.Realism`'s
+  parked cars, stop lines, pedestrians and cyclists, per-driver behaviour and sizes, tracker
+  noise); ``--scenario NAME --realistic`` writes one such file.
 * ``thomas-env generate --list`` lists the scenario ids.
 
 Progress goes to stderr; ``--json`` prints one JSON object on stdout: ``files`` (path, kind,
@@ -54,6 +58,11 @@ def register(app: typer.Typer) -> None:
         gzip_out: bool = typer.Option(False, "--gzip", help="Write the case file as .csv.gz."),
         default: bool = typer.Option(
             False, "--default", help="Regenerate the bundled default data (all splits)."),
+        realistic: bool = typer.Option(
+            False, "--realistic",
+            help="Realistic traffic (docs/data.md): with --scenario, one file; alone, the "
+                 "whole realistic data set (train and val of the four default scenario "
+                 "types) under --out."),
         list_only: bool = typer.Option(False, "--list", help="List the scenario ids."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -72,7 +81,19 @@ def register(app: typer.Typer) -> None:
         from scenarios import files as sf
 
         t0 = time.perf_counter()
-        if default:
+        if realistic and scenario is None:
+            if default:
+                raise ConfigError("--default is the bundled data; --realistic alone writes the "
+                                  "realistic data set: give one of them")
+            if out is None:
+                raise ConfigError("--realistic: give --out DIR (the realistic data set is "
+                                  "not bundled)")
+            _stderr(f"generating the realistic data set in {out}")
+            show = _Progress()
+            files = sf.generate_default(
+                out, realistic=True,
+                progress=lambda spec, done, total: show(spec.relpath, done, total))
+        elif default:
             if scenario is not None:
                 raise ConfigError("--default regenerates every scenario: drop --scenario")
             target = scenarios.default_data_dir() if out is None else out
@@ -91,7 +112,7 @@ def register(app: typer.Typer) -> None:
             show = _Progress()
             files = sf.generate_files(
                 scenario, cases, seed, out, split=split, compress=gzip_out,
-                progress=lambda done, total: show(scenario, done, total))
+                progress=lambda done, total: show(scenario, done, total), realistic=realistic)
         seconds = time.perf_counter() - t0
         summary = {
             "files": files,
