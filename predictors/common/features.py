@@ -23,12 +23,14 @@ edges offset per scene) plus a padded ``(B, A_max)`` index for per-scene attenti
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from predictors.common.fields import Int, Real, check_fields
+from predictors.common.fields import Flag, Int, Real, check_fields
 from thomas_env.datatypes import FUTURE_STEPS, HISTORY_STEPS, LaneGraph, Scene, SceneFrame, Snapshot
 from thomas_env.geometry import resample_polyline, to_frame, wrap_angle
 
@@ -526,6 +528,156 @@ def training_features(
                            loss_agents=loss_mask_of(scene.num_agents, loss_idx))
 
 
+# ---------------------------------------------------------------------------- augmentation
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Opt-in training augmentation of a :class:`TrainingSample`; every option is off by
+    default, and with all of them off training is bit-identical to training without this
+    class (no random number is drawn for it).
+
+    It is applied by :func:`augment_window` to the frame-independent window of a sample
+    (:class:`PreparedScene`, from the scene or from a feature cache) before the scene-frame
+    transform (:func:`finish_features`), so one feature cache serves plain and augmented runs.
+    Its random draws come from one seed per sample, drawn from the epoch's generator by
+    :meth:`TrainingSample.draw` right after the reference and loss agents.
+
+    Attributes:
+        rotate: turn the scene frame by a uniform angle in [-pi, pi) [rad] about the reference
+            agent's current position, so that the reference agent no longer heads along +x.
+            Rotating the logged scene itself would be a no-op for every model trained on
+            :class:`TrainingSample` (THOMAS, ILVM, SceneTransformer, the ablations): their
+            scene frame is the reference agent's (:func:`snapshot_frame`) and turns with the
+            scene. Turning the frame changes the scene-frame inputs (``pose``, ``lane_ctr``:
+            what the lane encoder's shape and placement features see); the agent-frame ones
+            (``hist``, ``fut``, the lane points an agent attends to and the relative poses of
+            the agent-agent attention) are invariant, up to rounding.
+        reflect: probability [0, 1] of mirroring the sample: y -> -y, yaw -> -yaw, vy -> -vy
+            of the histories and futures, lane centerlines mirrored (their direction of
+            travel kept), the left and right lane-neighbour relations swapped. The result is
+            the mirror image about the reference agent's heading line; right-hand traffic
+            becomes left-hand traffic.
+        agent_dropout: probability [0, 1] of removing each context agent (present at the
+            current step, neither the reference agent nor a loss agent) from the sample.
+        history_noise: std [m] of the Gaussian noise added to x and to y of every observed
+            past history step. The current step is kept exact: it is the origin of the
+            agent's frame, in which the future targets are expressed, so the targets
+            (``fut``, ``fut_valid``, ``loss_mask``) never change.
+        heading_noise: std [rad] of the Gaussian noise added to the heading of every
+            observed past history step (the current heading kept, as for ``history_noise``).
+
+    Every field's type and range is checked on construction (:data:`AUGMENT_RULES`); a bad
+    one raises :class:`~predictors.common.fields.ConfigFieldError` (a ``ConfigError``).
+    """
+
+    rotate: bool = False
+    reflect: float = 0.0  # probability
+    agent_dropout: float = 0.0  # probability per context agent
+    history_noise: float = 0.0  # [m]
+    heading_noise: float = 0.0  # [rad]
+
+    def __post_init__(self) -> None:
+        check_fields(self, AUGMENT_RULES)
+
+    @property
+    def active(self) -> bool:
+        """Whether any option is on (else samples are exactly the plain ones)."""
+        return bool(self.rotate or self.reflect > 0 or self.agent_dropout > 0
+                    or self.history_noise > 0 or self.heading_noise > 0)
+
+    def describe(self) -> str:
+        """``"rotate, reflect=0.5, agent_dropout=0.1"``: the options that are on ('off')."""
+        parts = ["rotate"] if self.rotate else []
+        parts += [f"{f.name}={getattr(self, f.name):g}" for f in dataclasses.fields(self)
+                  if f.name != "rotate" and getattr(self, f.name) > 0]
+        return ", ".join(parts) or "off"
+
+
+#: type and range of every :class:`Augmentation` field (:mod:`predictors.common.fields`)
+AUGMENT_RULES = {
+    "rotate": Flag(),
+    "reflect": Real(0.0, 1.0, unit="(probability)"),
+    "agent_dropout": Real(0.0, 1.0, unit="(probability)"),
+    "history_noise": Real(0.0, 100.0, unit="[m]"),
+    "heading_noise": Real(0.0, math.pi, unit="[rad]"),
+}
+
+#: the left/right relations swapped by a reflection
+_MIRRORED = {"left": "right", "right": "left"}
+
+
+def augmentation_seed(rng: np.random.Generator) -> int:
+    """The per-sample augmentation seed, one draw from the epoch's generator."""
+    return int(rng.integers(np.iinfo(np.int64).max))
+
+
+def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
+                   reference: int | None, loss_idx: np.ndarray) -> PreparedScene:
+    """``prep`` with the augmentation ``aug`` drawn from ``seed`` (a pure function: new
+    arrays, ``prep`` untouched, so cached windows and lane graphs can be shared).
+
+    Each option draws from its own stream (``SeedSequence(seed).spawn``), so turning one on
+    or off leaves the others' draws unchanged. Order: history noise, reflection, rotation,
+    then agent dropout (the rows of the dropped agents removed).
+
+    Args:
+        prep: the window (original frame; N present agents, H history steps).
+        aug: the options.
+        seed: the draw's seed (:func:`augmentation_seed`).
+        reference: the snapshot index of the reference agent (kept by dropout; None: none).
+        loss_idx: (L,) snapshot indices of the loss agents (kept by dropout).
+
+    Returns:
+        The augmented window; ``agent_index`` / ``present`` lose the dropped agents.
+    """
+    if not aug.active:
+        return prep
+    g_noise, g_reflect, g_rotate, g_drop = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4))
+    n, h = prep.hx.shape
+    hx, hy, hyaw, hvy = prep.hx, prep.hy, prep.hyaw, prep.hvy
+    last_xy, last_yaw, lane_ctr, edges, fxy = (prep.last_xy, prep.last_yaw, prep.lane_ctr,
+                                               prep.edges, prep.fxy)
+    past = np.zeros((n, h), dtype=bool)
+    past[:, :-1] = prep.hv[:, :-1]  # observed steps before the current one
+    if aug.history_noise > 0:
+        noise = g_noise.standard_normal((2, n, h)) * aug.history_noise
+        hx = np.where(past, hx + noise[0], hx)
+        hy = np.where(past, hy + noise[1], hy)
+    if aug.heading_noise > 0:
+        hyaw = np.where(past, hyaw + g_noise.standard_normal((n, h)) * aug.heading_noise, hyaw)
+    if aug.reflect > 0 and g_reflect.random() < aug.reflect:
+        hy, hyaw, hvy = -hy, -hyaw, -hvy
+        last_xy = last_xy * np.array([1.0, -1.0])
+        last_yaw = -last_yaw
+        lane_ctr = lane_ctr * np.array([1.0, -1.0])
+        edges = {_MIRRORED.get(r, r): e for r, e in edges.items()}
+        if fxy is not None:
+            fxy = fxy * np.array([1.0, -1.0])
+    if aug.rotate:
+        # the scene frame's heading is the reference agent's last_yaw (which nothing else
+        # reads): offsetting it turns the frame, and so every scene-frame array
+        last_yaw = last_yaw + g_rotate.uniform(-np.pi, np.pi)
+    out = dataclasses.replace(prep, hx=hx, hy=hy, hyaw=hyaw, hvy=hvy, last_xy=last_xy,
+                              last_yaw=last_yaw, lane_ctr=lane_ctr, edges=edges, fxy=fxy)
+    if aug.agent_dropout > 0:
+        idx = prep.agent_index
+        keep = np.isin(idx, np.asarray(loss_idx, dtype=np.int64))
+        if reference is not None:
+            keep |= idx == reference
+        keep |= g_drop.random(n) >= aug.agent_dropout
+        if not keep.all():
+            present = prep.present.copy()
+            present[idx[~keep]] = False
+            rows = {name: getattr(out, name)[keep] for name in
+                    ("agent_index", "hx", "hy", "hyaw", "hvx", "hvy", "hv", "static")}
+            if out.fxy is not None:
+                rows.update(fxy=out.fxy[keep], fval=out.fval[keep])
+            out = dataclasses.replace(out, present=present, **rows)
+    return out
+
+
 @dataclass(frozen=True)
 class TrainingSample:
     """The ``make_features`` of :func:`predictors.common.training.fit` for models trained on
@@ -533,23 +685,29 @@ class TrainingSample:
     random choices up front and build the samples elsewhere (DataLoader worker processes,
     one share per ``torch.distributed`` rank, from a feature cache).
 
-    ``sample(scene, rng)`` is ``training_features(scene, cfg, rng, max_agents=...,
-    random_reference=...)``, bit for bit; so is
-    ``sample.build(sample.window(scene), *sample.draw(*draw_candidates(scene, cfg), rng))``.
+    ``sample(scene, rng)`` is
+    ``sample.build(sample.window(scene), *sample.draw(*draw_candidates(scene, cfg), rng))``,
+    bit for bit; without augmentation (the default) it is also ``training_features(scene, cfg,
+    rng, max_agents=..., random_reference=...)``, bit for bit, and consumes ``rng`` as it does.
 
     Attributes:
         cfg: the model's feature settings.
         max_agents: loss agents per scene [agents].
         random_reference: draw the reference agent (else the barycentre rule).
+        augment: training augmentation (:class:`Augmentation`; default off).
     """
 
     cfg: FeatureConfig
     max_agents: int = 8
     random_reference: bool = True
+    augment: Augmentation = Augmentation()
 
     def __call__(self, scene: Scene, rng: np.random.Generator) -> SceneFeatures:
-        return training_features(scene, self.cfg, rng, max_agents=self.max_agents,
-                                 random_reference=self.random_reference)
+        if not self.augment.active:
+            return training_features(scene, self.cfg, rng, max_agents=self.max_agents,
+                                     random_reference=self.random_reference)
+        prep = self.window(scene)
+        return self.build(prep, *self.draw(*prepared_candidates(prep), rng))
 
     def window(self, scene: Scene) -> PreparedScene:
         """:func:`training_window` of ``scene``."""
@@ -559,21 +717,38 @@ class TrainingSample:
         """:func:`draw_candidates` of ``scene`` (cheap: two columns of the validity mask)."""
         return draw_candidates(scene, self.cfg)
 
-    def draw(self, present: np.ndarray, candidates: np.ndarray,
-             rng: np.random.Generator) -> tuple[int | None, np.ndarray]:
-        """:func:`training_draw` with this sample's settings."""
-        return training_draw(present, candidates, rng, max_agents=self.max_agents,
-                             random_reference=self.random_reference)
+    def draw(self, present: np.ndarray, candidates: np.ndarray, rng: np.random.Generator
+             ) -> tuple[int | None, np.ndarray, int | None]:
+        """:func:`training_draw` with this sample's settings, then, with augmentation on, the
+        sample's augmentation seed (:func:`augmentation_seed`; None when off, and then
+        nothing more is drawn from ``rng``).
 
-    def build(self, prep: PreparedScene, reference: int | None,
-              loss_idx: np.ndarray) -> SceneFeatures:
-        """The sample of a prepared window for the drawn reference and loss agents."""
+        Returns:
+            (reference agent or None, loss agent indices, augmentation seed or None).
+        """
+        ref, loss_idx = training_draw(present, candidates, rng, max_agents=self.max_agents,
+                                      random_reference=self.random_reference)
+        return ref, loss_idx, augmentation_seed(rng) if self.augment.active else None
+
+    def build(self, prep: PreparedScene, reference: int | None, loss_idx: np.ndarray,
+              aug_seed: int | None = None) -> SceneFeatures:
+        """The sample of a prepared window for the drawn reference and loss agents,
+        augmented (:func:`augment_window`) when ``aug_seed`` is given and augmentation is on.
+        """
+        if aug_seed is not None and self.augment.active:
+            if reference is None:  # the barycentre rule, fixed before dropout removes agents
+                agent = _frame(prep.last_xy, prep.last_yaw, prep.present, None).agent
+                reference = agent if agent >= 0 else None
+            prep = augment_window(prep, self.augment, aug_seed, reference=reference,
+                                  loss_idx=loss_idx)
         return finish_features(prep, self.cfg, reference=reference,
                                loss_agents=loss_mask_of(prep.num_agents_total, loss_idx))
 
 
 #: the functions whose source (with the feature config) versions a feature cache
-#: (:func:`feature_code_hash`): everything between a Scene and a training sample
+#: (:func:`feature_code_hash`): everything between a Scene and a training sample. The
+#: augmentation (:func:`augment_window`) is not among them: it is applied to a window after it
+#: is read, the same way from a cache as from a scene, and no cache holds its output.
 CACHED_CODE = ("snapshot_frame", "_frame", "_lane_points", "_lanes_in_frame", "_local_lanes",
                "prepare_features", "finish_features", "training_future", "training_window",
                "draw_candidates", "prepared_candidates", "training_draw", "loss_mask_of",

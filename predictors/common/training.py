@@ -20,6 +20,15 @@ Reproducibility: the learning rate is a function of the epoch (:meth:`TrainConfi
 each epoch, so a run resumed from the checkpoint of epoch ``e`` continues exactly as the
 uninterrupted run would (same thread count assumed). A checkpoint is written after every
 epoch (model, optimizer, scheduler, epoch, history) and can be passed back as ``resume``.
+
+Augmentation (:class:`~predictors.common.features.Augmentation`, :attr:`TrainConfig.augment`
+or :attr:`Runtime.augment`, off by default) is drawn as one seed per sample in the schedule
+(:meth:`~predictors.common.features.TrainingSample.draw`) and applied where the sample is
+built, so it is reproducible in DataLoader workers, across ranks, from a feature cache and
+across a resume. It is a training choice, not part of the model config: resuming without
+asking for augmentation keeps the checkpoint's; asking for another one is allowed and noted
+(the continuation then differs from an uninterrupted run). Trainers whose ``make_features`` is
+not a :class:`~predictors.common.features.TrainingSample` refuse it (``ConfigError``).
 """
 
 from __future__ import annotations
@@ -44,7 +53,14 @@ from torch import nn
 from predictors.common.cache import FeatureCache
 from predictors.common.checkpoint import load_into, read_checkpoint, save_checkpoint
 from predictors.common.device import announce, autocast, check_precision, resolve_device
-from predictors.common.features import FeatureConfig, SceneFeatures, TrainingSample, collate
+from predictors.common.features import (
+    Augmentation,
+    FeatureConfig,
+    SceneFeatures,
+    TrainingSample,
+    collate,
+)
+from predictors.common.fields import config_from_dict
 from predictors.common.validation import evaluate_predictor
 from thomas_env.datatypes import NUM_MODES, Scene
 from thomas_env.errors import CheckpointError, ConfigError, ThomasEnvError
@@ -68,6 +84,10 @@ class TrainConfig:
         val_k: modes scored in the per-epoch validation.
         val_max_scenes: validate on at most this many validation scenes, evenly spaced
             through the list (None: all).
+        augment: training augmentation (:class:`~predictors.common.features.Augmentation`,
+            every option off by default; a dict of its fields is accepted). Only trainers
+            whose ``make_features`` is a :class:`~predictors.common.features.TrainingSample`
+            (or that set :attr:`Runtime.standard_features`) can apply it.
     """
 
     epochs: int = 16
@@ -81,12 +101,18 @@ class TrainConfig:
     threads: int = 2
     val_k: int = NUM_MODES
     val_max_scenes: int | None = None
+    augment: Augmentation = Augmentation()
 
     def __post_init__(self) -> None:
         if self.epochs < 1:
             raise ConfigError(f"epochs must be >= 1, got {self.epochs}")
         if self.batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
+        if isinstance(self.augment, dict):
+            object.__setattr__(self, "augment", augmentation_from_dict(self.augment))
+        if not isinstance(self.augment, Augmentation):
+            raise ConfigError(f"augment must be an Augmentation, got "
+                              f"{type(self.augment).__name__}")
 
     def milestones(self) -> list[int]:
         """Epoch counts after which the learning rate drops (16 epochs: [3, 6, 9, 13])."""
@@ -100,6 +126,40 @@ class TrainConfig:
         uninterrupted one.
         """
         return self.lr * self.lr_gamma ** sum(1 for m in self.milestones() if m <= epoch)
+
+
+def augmentation_from_dict(d: dict, source: str = "augment") -> Augmentation:
+    """An :class:`~predictors.common.features.Augmentation` from its ``asdict`` form (keys left
+    out are off).
+
+    Raises:
+        ConfigError: a key that is not an option, or a bad value (named with ``source``).
+    """
+    try:
+        return config_from_dict(Augmentation, d)
+    except CheckpointError as e:
+        raise ConfigError(f"{source}: {e}") from None
+
+
+def _config_meta(config: TrainConfig) -> dict:
+    """``asdict(config)`` for the checkpoint's meta, without ``augment`` when it is off (so
+    that a run without augmentation writes the meta it always wrote)."""
+    d = asdict(config)
+    if not config.augment.active:
+        d.pop("augment")
+    return d
+
+
+def _checkpoint_augmentation(ck: dict, source: str) -> Augmentation:
+    """The augmentation a checkpoint was trained with (off when its meta records none)."""
+    tc = (ck.get("meta") or {}).get("train_config") or {}
+    d = tc.get("augment") if isinstance(tc, dict) else None
+    if d is None:
+        return Augmentation()
+    try:
+        return config_from_dict(Augmentation, d)
+    except CheckpointError as e:
+        raise CheckpointError(f"{source}: meta.train_config.augment: {e}") from None
 
 
 @dataclass
@@ -184,6 +244,9 @@ class Runtime:
         max_steps: stop every epoch after this many optimisation steps (None: the whole
             epoch). For benchmarks and smoke runs (``thomas-env bench train``); the epoch's
             order and draws are those of the full epoch, so a capped run is a prefix of it.
+        augment: training augmentation replacing :attr:`TrainConfig.augment` (None: the
+            config's). The command line's ``--augment-*`` options set it, so that every
+            trainer built on :func:`fit` honours them without an argument of its own.
     """
 
     device: str = "cpu"
@@ -194,8 +257,12 @@ class Runtime:
     standard_features: bool = False
     distributed: bool = True
     max_steps: int | None = None
+    augment: Augmentation | None = None
 
     def __post_init__(self) -> None:
+        if self.augment is not None and not isinstance(self.augment, Augmentation):
+            raise ConfigError(f"augment must be an Augmentation or None, got "
+                              f"{type(self.augment).__name__}")
         if self.accumulate < 1:
             raise ConfigError(f"accumulate must be >= 1, got {self.accumulate}")
         if self.workers < 0:
@@ -218,8 +285,8 @@ def training_runtime(**changes) -> Iterator[Runtime]:
     """Run the enclosed trainers with these :class:`Runtime` fields changed.
 
     The command line wraps the trainer in it (``--device``, ``--precision``, ``--accumulate``,
-    ``--workers``, ``--init``), so that trainers which do not pass a runtime to :func:`fit`
-    themselves still honour the options.
+    ``--workers``, ``--init``, ``--augment-*``), so that trainers which do not pass a runtime
+    to :func:`fit` themselves still honour the options.
     """
     rt = dataclasses.replace(current_runtime(), **changes)
     token = _RUNTIME.set(rt)
@@ -424,7 +491,12 @@ class DistributedBatchSampler(torch.utils.data.Sampler):
     interleaved across ranks) would make a one-process run differ from the schedule every
     shipped checkpoint was trained with. Like it, call :meth:`set_epoch` before each epoch.
 
-    Yields lists of ``(scene index, reference agent or None, loss agent indices)``.
+    With augmentation on, each scene's augmentation seed is drawn right after its loss agents
+    (:meth:`~predictors.common.features.TrainingSample.draw`); with it off nothing more is
+    drawn, so the stream is the one every shipped checkpoint was trained with.
+
+    Yields lists of ``(scene index, reference agent or None, loss agent indices or None,
+    augmentation seed or None)``.
     """
 
     def __init__(self, n: int, *, batch_size: int, seed: int, world: int = 1, rank: int = 0,
@@ -459,10 +531,10 @@ class DistributedBatchSampler(torch.utils.data.Sampler):
         if self.sample is not None:
             items = []
             for i in order:
-                ref, loss = self.sample.draw(*self.candidates(int(i)), rng)
-                items.append((int(i), ref, loss))
+                ref, loss, aug = self.sample.draw(*self.candidates(int(i)), rng)
+                items.append((int(i), ref, loss, aug))
         else:
-            items = [(int(i), None, None) for i in order]
+            items = [(int(i), None, None, None) for i in order]
         g = self.batch_size * self.parts
         steps = []
         for s in range(self.steps):
@@ -496,12 +568,12 @@ class _Samples(torch.utils.data.Dataset):
         return len(self.source)
 
     def __getitem__(self, item):
-        i, ref, loss = item
+        i, ref, loss, aug = item
         if isinstance(self.source, FeatureCache):
             prep = self.source.window(i)
         else:
             prep = self.sample.window(self.source[i])
-        return self.sample.build(prep, ref, loss)
+        return self.sample.build(prep, ref, loss, aug)
 
 
 def _check_standard(make_features, sample: TrainingSample, scene: Scene) -> None:
@@ -568,7 +640,8 @@ def fit(
 
     Raises:
         ConfigError: no scenes, bad runtime settings (CUDA where there is none, ...), a cache
-            with a trainer that builds its own samples, ``resume`` with ``init``.
+            or augmentation with a trainer that builds its own samples, ``resume`` with
+            ``init``.
         CheckpointError: ``resume`` / ``init`` of another architecture or whose parameters do
             not match; ``resume`` of an inference-only checkpoint.
         DataError: a stale or unreadable feature cache.
@@ -603,6 +676,9 @@ def fit(
         sample = standard_sample(model_config, config.max_agents)
         if not cached:
             _check_standard(make_features, sample, scenes[0])
+    augment, explicit = _requested_augmentation(config, rt, make_features)
+    if augment.active and sample is None:
+        raise _augment_refused((meta or {}).get("predictor") or arch, augment)
     if cached:
         if sample is None:
             raise ConfigError("--cache: this trainer builds its own training samples (its "
@@ -611,6 +687,7 @@ def fit(
     dist_.start(dev)
     try:
         return _fit(model, scenes, sample, make_features, dist_, dev, precision, rt,
+                    augment=augment, explicit_augment=explicit,
                     arch=arch, version=version, model_config=model_config, config=config,
                     val_scenes=val_scenes, predictor_factory=predictor_factory, out=out,
                     resume=resume, meta=meta, progress=progress, log=log_, t_start=t_start)
@@ -618,9 +695,31 @@ def fit(
         dist_.stop()
 
 
+def _requested_augmentation(config: TrainConfig, rt: Runtime, make_features
+                            ) -> tuple[Augmentation, bool]:
+    """The augmentation this call asks for and whether it asks at all (else a resumed run
+    keeps its checkpoint's): :attr:`Runtime.augment` when set (the command line), else
+    :attr:`TrainConfig.augment` when on, else that of a ``make_features``
+    :class:`~predictors.common.features.TrainingSample`."""
+    if rt.augment is not None:
+        return rt.augment, True
+    if config.augment.active:
+        return config.augment, True
+    if isinstance(make_features, TrainingSample) and make_features.augment.active:
+        return make_features.augment, True
+    return Augmentation(), False
+
+
+def _augment_refused(who: str, augment: Augmentation) -> ConfigError:
+    return ConfigError(f"{who}: its trainer builds its own training samples (its "
+                       "make_features is not a TrainingSample), so it cannot apply training "
+                       f"augmentation ({augment.describe()}); train it without --augment-*")
+
+
 def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
-         precision: str, rt: Runtime, *, arch, version, model_config, config, val_scenes,
-         predictor_factory, out, resume, meta, progress, log, t_start) -> TrainResult:
+         precision: str, rt: Runtime, *, augment: Augmentation, explicit_augment: bool, arch,
+         version, model_config, config, val_scenes, predictor_factory, out, resume, meta,
+         progress, log, t_start) -> TrainResult:
     if dist_.main:
         where = f" x {dist_.world} processes (torch.distributed)" if dist_.world > 1 else ""
         announce(dev, precision, f"training{where}")
@@ -641,10 +740,24 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
         start = int(ts["epoch"])
         history = list(ts.get("history", []))
         log(f"resumed from {resume} after epoch {start}")
+        before = _checkpoint_augmentation(ck, str(resume))
+        if not explicit_augment:
+            augment = before  # a resumed run keeps its augmentation unless told otherwise
+        elif augment != before:
+            log(f"note: resumed with augmentation {augment.describe()}, the run so far had "
+                f"{before.describe()}: the continuation differs from an uninterrupted run")
     elif rt.init is not None:
         ck = read_checkpoint(rt.init, arch=arch, version=version)
         load_into(model, ck["state_dict"], source=str(rt.init))
         log(f"initialised from the weights of {rt.init} (fresh optimizer and schedule)")
+    if augment.active and sample is None:
+        raise _augment_refused((meta or {}).get("predictor") or arch, augment)
+    if sample is not None and sample.augment != augment:
+        sample = dataclasses.replace(sample, augment=augment)
+    if config.augment != augment:
+        config = dataclasses.replace(config, augment=augment)  # what the checkpoints record
+    if augment.active:
+        log(f"augmentation: {augment.describe()}")
     val = list(val_scenes or [])
     if config.val_max_scenes is not None and len(val) > config.val_max_scenes:
         # an evenly spaced subset: files are often grouped by scenario
@@ -716,7 +829,7 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
                 tw = time.perf_counter()
                 micro = []
                 for c, chunk in enumerate(steps[s]):
-                    feats = [make_features(scenes[i], rng) for i, _, _ in chunk]
+                    feats = [make_features(scenes[i], rng) for i, *_ in chunk]
                     if c // k_acc == dist_.rank:
                         micro.append(collate(feats))
                 waited += time.perf_counter() - tw
@@ -779,7 +892,7 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
                 save_checkpoint(
                     path, arch=arch, version=version, config=model_config,
                     state_dict=model.state_dict(),
-                    meta={**(meta or {}), "epochs": epoch + 1, "train_config": asdict(config),
+                    meta={**(meta or {}), "epochs": epoch + 1, "train_config": _config_meta(config),
                           **run_meta},
                     train_state={"epoch": epoch + 1, "optimizer": _cpu(opt.state_dict()),
                                  "history": history},

@@ -6,7 +6,8 @@
                      [--epochs N] [--out CKPT] [--resume CKPT | --init CKPT] [--seed S]
                      [--device auto|cpu|cuda|cuda:N] [--precision 32|bf16-mixed]
                      [--accumulate K] [--workers N] [--model-config JSON] [--val-data PATH]
-                     [--json]
+                     [--augment-rotate] [--augment-reflect P] [--augment-dropout P]
+                     [--augment-history-noise M] [--augment-heading-noise RAD] [--json]
 
 Trainers are looked up in :data:`TRAINERS`, a view of the ``trainer`` field of the predictor
 registry (:class:`thomas_env.predictor.PredictorSpec`; predictor id -> ``"module:function"``,
@@ -25,7 +26,10 @@ feed the per-epoch metrics.
 Device, precision, gradient accumulation, DataLoader workers and ``--init`` reach the trainer
 through :func:`predictors.common.training.training_runtime` (every trainer built on
 :func:`predictors.common.training.fit` honours them; one that is not is refused for any
-non-default value). ``--model-config`` is passed as ``config_overrides=``. ``--cache`` passes a
+non-default value). The ``--augment-*`` options (training augmentation,
+:class:`predictors.common.features.Augmentation`, all off by default) travel the same way, as
+``Runtime.augment``; a trainer that builds its own samples refuses them. ``--model-config`` is
+passed as ``config_overrides=``. ``--cache`` passes a
 :class:`predictors.common.cache.FeatureCache` (``thomas-env preprocess``) instead of scenes,
 for the trainers whose module has ``feature_config``.
 
@@ -195,6 +199,35 @@ def _model_config(text: str | None) -> dict | None:
     return obj
 
 
+#: Augmentation field -> the option that sets it
+AUGMENT_OPTIONS = {"rotate": "--augment-rotate", "reflect": "--augment-reflect",
+                   "agent_dropout": "--augment-dropout",
+                   "history_noise": "--augment-history-noise",
+                   "heading_noise": "--augment-heading-noise"}
+
+
+def augmentation_of(**given):
+    """The ``--augment-*`` options (keyword = :class:`~predictors.common.features.Augmentation`
+    field, None = not given) as an Augmentation, the options not given off; None when none
+    is given (then ``--resume`` keeps the checkpoint's augmentation).
+
+    Raises:
+        ConfigError: a bad value, named by its option (``--augment-reflect 1.5 is out of
+            range; allowed: ...``).
+    """
+    given = {k: v for k, v in given.items() if v is not None}
+    if not given:
+        return None
+    from predictors.common.features import Augmentation
+    from predictors.common.fields import ConfigFieldError
+
+    try:
+        return Augmentation(**given)
+    except ConfigFieldError as e:
+        raise ConfigError(f"{AUGMENT_OPTIONS.get(e.field, e.field)} {e.value!r} {e.problem}; "
+                          f"allowed: {e.allowed}") from None
+
+
 def cache_feature_config(predictor_id: str):
     """The feature config a cache for ``predictor_id`` holds: its trainer module's
     ``feature_config(predictor_id)``.
@@ -253,6 +286,21 @@ def register(app: typer.Typer) -> None:
         model_config: str = typer.Option(
             None, "--model-config", help="Model config changes as a JSON object or file, "
             "e.g. '{\"encoder\": {\"hidden\": 64}}'."),
+        augment_rotate: bool = typer.Option(
+            None, "--augment-rotate/--no-augment-rotate", help="Augmentation: turn each "
+            "training scene's frame by a uniform random angle about the reference agent."),
+        augment_reflect: float = typer.Option(
+            None, "--augment-reflect", metavar="P", help="Augmentation: probability in [0, 1] "
+            "of mirroring a training scene (y -> -y, left/right lanes swapped)."),
+        augment_dropout: float = typer.Option(
+            None, "--augment-dropout", metavar="P", help="Augmentation: probability in [0, 1] "
+            "of removing each context agent (never a loss or the reference agent)."),
+        augment_history_noise: float = typer.Option(
+            None, "--augment-history-noise", metavar="M", help="Augmentation: std [m] of "
+            "Gaussian noise on past history positions (never the future)."),
+        augment_heading_noise: float = typer.Option(
+            None, "--augment-heading-noise", metavar="RAD", help="Augmentation: std [rad] of "
+            "Gaussian noise on past history headings."),
     ) -> None:
         """Train PREDICTOR on --data (progress and per-epoch validation on stderr)."""
         fn = get_trainer(predictor)
@@ -268,6 +316,10 @@ def register(app: typer.Typer) -> None:
         if init is not None and not init.is_file():
             raise ConfigError(f"--init {init}: no such checkpoint file")
         overrides = _model_config(model_config)
+        augment = augmentation_of(rotate=augment_rotate, reflect=augment_reflect,
+                                  agent_dropout=augment_dropout,
+                                  history_noise=augment_history_noise,
+                                  heading_noise=augment_heading_noise)
         from predictors.common.device import check_precision, resolve_device
 
         dev = resolve_device(device)
@@ -314,9 +366,14 @@ def register(app: typer.Typer) -> None:
                 ("--threads", threads), ("--max-scenes", max_scenes),
                 ("--device", device), ("--precision", precision),
                 ("--accumulate", accumulate if accumulate != 1 else None),
-                ("--workers", workers or None), ("--model-config", model_config)]
+                ("--workers", workers or None), ("--model-config", model_config),
+                ("--augment-reflect", augment_reflect), ("--augment-dropout", augment_dropout),
+                ("--augment-history-noise", augment_history_noise),
+                ("--augment-heading-noise", augment_heading_noise)]
         command = " ".join(["thomas-env", "train"] + [
             f"{k} {shlex.quote(str(v))}" for k, v in opts if v is not None])
+        if augment_rotate is not None:
+            command += " --augment-rotate" if augment_rotate else " --no-augment-rotate"
         if no_val:
             command += " --no-val"
         meta = {"command": command, "data": str(data or "bundled"), "split": split}
@@ -341,7 +398,8 @@ def register(app: typer.Typer) -> None:
         try:
             with tr.training_runtime(device=str(dev), precision=prec, accumulate=accumulate,
                                      workers=workers,
-                                     init=None if init is None else str(init)):
+                                     init=None if init is None else str(init),
+                                     augment=augment):
                 summary = fn(scenes, **kwargs)
         except TypeError as e:
             if "config_overrides" in str(e):
@@ -350,10 +408,11 @@ def register(app: typer.Typer) -> None:
             raise
         if tr.FIT_CALLS[0] == calls_before and (
                 dev.type != "cpu" or prec != "32" or accumulate != 1 or workers
-                or init is not None or cache is not None):
+                or init is not None or cache is not None or augment is not None):
             raise ConfigError(f"the trainer of {predictor} does not train with "
                               "predictors.common.training.fit: --device/--precision/"
-                              "--accumulate/--workers/--init/--cache do not reach it")
+                              "--accumulate/--workers/--init/--cache/--augment-* do not reach "
+                              "it")
         summary = {**summary, "device": str(dev), "precision": prec,
                    "world_size": int(os.environ.get("WORLD_SIZE", "1") or 1),
                    "accumulate": accumulate}
