@@ -41,6 +41,7 @@ from gymnasium import spaces
 from thomas_env.datatypes import JointPrediction
 from thomas_env.env.config import ObservationConfig
 from thomas_env.env.paths import points_at
+from thomas_env.geometry.frames import hypot_min
 
 FEATURES = 6  # x, y, cos(dyaw), sin(dyaw), vx, vy
 
@@ -246,7 +247,7 @@ def build_observations(state, rows: np.ndarray, prediction: JointPrediction | No
         shape = (c_n, mt, p)
         ldx = np.subtract(clx[None], ox[:, None, None], out=ws("ldx", shape))  # (C, Mtot, P)
         ldy = np.subtract(cly[None], oy[:, None, None], out=ws("ldy", shape))
-        d = np.hypot(ldx, ldy, out=ws("lsq", shape)).min(-1)  # (C, Mtot)
+        d, _ = hypot_min(ldx, ldy)  # (C, Mtot) distance to each lanelet's nearest point
         d = np.where(d <= config.lane_radius, d, np.inf)
         km = min(m, mt)
         if km < mt:

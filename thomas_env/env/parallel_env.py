@@ -600,11 +600,14 @@ class ThomasParallelEnv(ParallelEnv):
         batch = obsmod.build_observations(self._state, rows, self._prediction,
                                           self.config.observation, workspace=self._obs_work)
         ids = self._ids
-        names = list(batch)
-        # list(v) splits v into its rows (the same views as v[j]) in one C loop
-        per_row = zip(*[list(v) for v in batch.values()], strict=True)
-        return {ids[r]: dict(zip(names, vals, strict=True))
-                for r, vals in zip(rows.tolist(), per_row, strict=True)}
+        out = {ids[r]: {} for r in rows.tolist()}
+        per_agent = list(out.values())
+        # list(v) splits v into its rows (the same views as v[j]) in one C loop; the agents'
+        # dicts are filled key by key (fewer Python-level tuples than zipping rows)
+        for name, v in batch.items():
+            for d, row in zip(per_agent, list(v), strict=True):
+                d[name] = row
+        return out
 
     def _infos(self, rows: list[int]) -> dict[str, dict]:
         """``{agent: self._info(i)}`` for the agent indices ``rows`` (one pass)."""

@@ -17,6 +17,52 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+#: relative slack of :func:`hypot_min`'s candidate test on squared lengths: far above their
+#: rounding error (a few 1e-16, that of ``np.hypot`` included), far below real differences
+_HYPOT_SLACK = 1e-12
+#: absolute slack [m^2] for squared lengths that underflow (lengths below about 1e-145 m)
+_HYPOT_TINY = 1e-290
+
+
+def hypot_min(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.hypot(dx, dy).min(-1)`` and ``.argmin(-1)``, bit for bit, evaluating ``hypot``
+    (slow: tens of ns per element) only near each row's minimum.
+
+    The squared lengths ``dx * dx + dy * dy`` pick the candidates: within
+    :data:`_HYPOT_SLACK` (relative) of their row's smallest one. A vector whose ``hypot`` is
+    the row's minimum is always a candidate (both roundings are within 1e-15 relative of the
+    true lengths), so the minimum, and its first index, are those of ``np.hypot`` over the
+    whole row. Non-finite inputs fall back to the plain computation.
+
+    Args:
+        dx, dy: (..., J) vector components [m], J >= 1.
+
+    Returns:
+        (...) smallest length [m] and (...) int index of its first occurrence along the
+        last axis.
+    """
+    shape = dx.shape[:-1]
+    dx = dx.reshape(-1, dx.shape[-1])
+    dy = dy.reshape(dx.shape)
+    r, m = dx.shape
+    q = dx * dx
+    q += dy * dy
+    j = q.argmin(-1)
+    flat = j + np.arange(0, r * m, m)
+    qmin = np.take(q, flat)
+    if not np.isfinite(qmin).all():
+        h = np.hypot(dx, dy)
+        return h.min(-1).reshape(shape), h.argmin(-1).reshape(shape)
+    lim = qmin * (1.0 + _HYPOT_SLACK)
+    lim += _HYPOT_TINY
+    cand = q <= lim[:, None]
+    if np.count_nonzero(cand) == r:  # the usual case: each row's smallest squared length alone
+        return np.hypot(np.take(dx, flat), np.take(dy, flat)).reshape(shape), j.reshape(shape)
+    h = np.full(q.shape, np.inf)
+    h[cand] = np.hypot(dx[cand], dy[cand])
+    return h.min(-1).reshape(shape), h.argmin(-1).reshape(shape)
+
+
 def rotation(yaw: float | np.ndarray) -> np.ndarray:
     """(..., 2, 2) rotation matrices for counter-clockwise angles ``yaw`` [rad]."""
     c, s = np.cos(yaw), np.sin(yaw)

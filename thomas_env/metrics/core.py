@@ -154,6 +154,24 @@ def _scored_forecast(inputs: MetricInputs) -> np.ndarray:
     return _memo(inputs, ("agents",), lambda: _scored(inputs) & inputs.forecast)
 
 
+def _num_scored_forecast(inputs: MetricInputs) -> np.ndarray:
+    """(B,) int, the number of :func:`_scored_forecast` agents per case (shared by the
+    displacement metrics)."""
+    return _memo(inputs, ("num_agents",), lambda: _scored_forecast(inputs).sum(1))
+
+
+def _scored_steps(inputs: MetricInputs, config: MetricConfig) -> tuple[np.ndarray, np.ndarray]:
+    """((B, N, T) bool valid steps of the scored agents with a forecast, (B, Kc, N, T) their
+    errors [m], 0 elsewhere): what minADE and minSADE average."""
+    kc, _ = _modes(inputs, config)
+
+    def make():
+        step = inputs.gt_valid & _scored_forecast(inputs)[:, :, None]
+        return step, _err(inputs, config) * step[:, None]
+
+    return _memo(inputs, ("scored_steps", kc), make)
+
+
 def _err(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
     """(B, Kc, N, T) displacement errors [m]."""
     kc, _ = _modes(inputs, config)
@@ -277,6 +295,8 @@ def _base_valid(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
 
 def _min_over_modes(per_mode: np.ndarray, mv: np.ndarray) -> np.ndarray:
     """Min over the mode axis 1 of (B, Kc, ...) ignoring invalid modes (inf if none)."""
+    if mv.all():  # nothing to ignore: the same minimum without the masked copy
+        return per_mode.min(axis=1)
     m = mv.reshape(mv.shape + (1,) * (per_mode.ndim - 2))
     return np.where(m, per_mode, np.inf).min(axis=1)
 
@@ -306,7 +326,7 @@ def _agent_mean(best: np.ndarray, agents: np.ndarray, inputs: MetricInputs,
                 config: MetricConfig) -> MetricValue:
     """Per case, the mean of ``best`` (B, N) [m] over the ``agents`` (B, N) bool; invalid for a
     case without one (marginal minADE / minFDE)."""
-    na = agents.sum(1)
+    na = _num_scored_forecast(inputs) if agents is _scored_forecast(inputs) else agents.sum(1)
     val = _tail_sum(np.where(agents, best, 0.0)) / np.maximum(na, 1)
     return _finish(val, _base_valid(inputs, config) & (na > 0))
 
@@ -315,9 +335,9 @@ def min_ade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minADE_K: mean over scored agents of the best mode's mean error over valid steps [m]."""
     _, mv = _modes(inputs, config)
     agents = _scored_forecast(inputs)
-    step = inputs.gt_valid & agents[:, :, None]  # (B, N, T)
+    step, e = _scored_steps(inputs, config)  # (B, N, T), (B, Kc, N, T)
     cnt = step.sum(-1)
-    ade = (_err(inputs, config) * step[:, None]).sum(-1) / np.maximum(cnt, 1)[:, None]
+    ade = e.sum(-1) / np.maximum(cnt, 1)[:, None]
     return _agent_mean(_min_over_modes(ade, mv), agents, inputs, config)
 
 
@@ -344,21 +364,25 @@ def miss_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
 
 
 def _smr_per_mode(inputs: MetricInputs, config: MetricConfig) -> np.ndarray:
-    agents = _scored(inputs)
-    m = _misses(inputs, config) & agents[:, None]
-    return m.sum(-1) / np.maximum(agents.sum(1), 1)[:, None]  # (B, Kc)
+    """(B, Kc) fraction of the scored agents that mode k misses (SMR, cSMR)."""
+    kc, _ = _modes(inputs, config)
+
+    def make():
+        agents = _scored(inputs)
+        m = _misses(inputs, config) & agents[:, None]
+        return m.sum(-1) / np.maximum(agents.sum(1), 1)[:, None]
+
+    return _memo(inputs, ("smr", kc, config.miss, config.miss_speed), make)
 
 
 def min_sade(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minSADE_K [minJointADE]: best mode's mean error over scored agents and valid steps [m]."""
     _, mv = _modes(inputs, config)
-    agents = _scored_forecast(inputs)
-    step = inputs.gt_valid & agents[:, :, None]
+    step, e = _scored_steps(inputs, config)  # (B, N, T), (B, K, N, T)
     cnt = step.sum((1, 2))
-    e = _err(inputs, config) * step[:, None]  # (B, K, N, T)
     per = _tail_sum(e.reshape(*e.shape[:2], -1)) / np.maximum(cnt, 1)[:, None]
     return _finish(
-        _min_over_modes(per, mv), _base_valid(inputs, config) & (agents.sum(1) > 0)
+        _min_over_modes(per, mv), _base_valid(inputs, config) & (_num_scored_forecast(inputs) > 0)
     )
 
 
@@ -366,7 +390,7 @@ def min_sfde(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """minSFDE_K [minJointFDE]: best mode's mean final error over scored agents [m]."""
     _, mv = _modes(inputs, config)
     agents = _scored_forecast(inputs)
-    na = agents.sum(1)
+    na = _num_scored_forecast(inputs)
     per = _tail_sum(_err(inputs, config)[..., -1] * agents[:, None]) / np.maximum(na, 1)[:, None]
     return _finish(_min_over_modes(per, mv), _base_valid(inputs, config) & (na > 0))
 
@@ -379,7 +403,7 @@ def scene_miss_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
 
 
 def _k_note(mv: np.ndarray, valid: np.ndarray) -> str:
-    ks = sorted({int(x) for x in mv.sum(1)[valid]})
+    ks = sorted(set(mv.sum(1)[valid].tolist()))
     if not ks or ks == [6]:
         return "divided by K=6"
     return (
