@@ -192,3 +192,19 @@ def test_generate_realistic_command(tmp_path, capsys):
     assert main(["generate", "--realistic"]) == 2
     assert "--out" in capsys.readouterr().err
     assert main(["generate", "--realistic", "--default", "--out", str(tmp_path)]) == 2
+
+
+def test_realistic_set_files_equal_single_file_runs(tmp_path):
+    """``generate --realistic`` (the whole set, in worker processes) writes, per file, the bytes
+    of ``generate --scenario ... --realistic`` with the set's seed."""
+    from scenarios import SplitSpec
+    from scenarios.files import generate_default, generate_files
+
+    spec = SplitSpec("merge-v0", "val", 2, 24)
+    generate_default(tmp_path / "set", specs=(spec,), workers=1, realistic=True)
+    generate_files("merge-v0", 2, 24, tmp_path / "one", split="val", compress=True,
+                   realistic=True)
+    assert (tmp_path / "set" / spec.relpath).read_bytes() == \
+        (tmp_path / "one" / spec.relpath).read_bytes()
+    with pytest.raises(ConfigError, match="not bundled"):
+        generate_default(None, specs=(spec,), realistic=True)
