@@ -19,7 +19,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from scenarios.config import SCENARIOS, Crossing, Realism, ScenarioConfig, SpawnLane, get_scenario
+from scenarios.config import (
+    SCENARIOS,
+    Crossing,
+    Geometry,
+    Realism,
+    ScenarioConfig,
+    SpawnLane,
+    get_scenario,
+    map_variant,
+    variant_name,
+)
 
 #: Scenario types of the bundled default data.
 DEFAULT_SCENARIOS = ("highway-v0", "merge-v0", "roundabout-v0", "intersection-v0")
@@ -27,24 +37,39 @@ DEFAULT_SCENARIOS = ("highway-v0", "merge-v0", "roundabout-v0", "intersection-v0
 
 @dataclass(frozen=True)
 class SplitSpec:
-    """One bundled case file: ``<split>/<scenario>_<split>.csv.gz``.
+    """One case file of a data set: ``<split>/<name>_<split>.csv.gz``.
 
     Attributes:
         scenario: scenario id.
         split: ``train`` or ``val``.
         cases: number of cases.
         seed: generator seed (train and val seeds differ, so their episodes are disjoint).
+        variant: 0 for the scenario's own map, ``n >= 1`` for its randomised map ``n``
+            (:func:`scenarios.config.map_variant`; the file is then
+            ``<split>/<scenario>-map<n>_<split>.csv.gz`` with ``maps/<scenario>-map<n>.osm``).
     """
 
     scenario: str
     split: str
     cases: int
     seed: int
+    variant: int = 0
+
+    @property
+    def name(self) -> str:
+        """File and map name: the scenario id, or ``<scenario>-map<variant>`` for a randomised
+        map (:func:`scenarios.config.map_variant`)."""
+        return self.scenario if self.variant == 0 else variant_name(self.scenario, self.variant)
 
     @property
     def relpath(self) -> str:
         """Path of the file inside the data folder."""
-        return f"{self.split}/{self.scenario}_{self.split}.csv.gz"
+        return f"{self.split}/{self.name}_{self.split}.csv.gz"
+
+    def config(self) -> ScenarioConfig:
+        """The generator config: the scenario's, or its map variant's."""
+        return (get_scenario(self.scenario) if self.variant == 0
+                else map_variant(self.scenario, self.variant))
 
 
 #: Train cases per scenario type in the bundled data.
@@ -60,13 +85,24 @@ DEFAULT_DATA: tuple[SplitSpec, ...] = tuple(
 )
 
 
-#: The realistic data set (:class:`~scenarios.config.Realism`), generated on demand with
-#: ``thomas-env generate --realistic --out DIR``: the layout, scenario types and case counts of
-#: :data:`DEFAULT_DATA`, train seeds 13, 23, 33, 43 and validation seeds 14, 24, 34, 44.
+#: Randomised maps of each scenario type in the realistic data set's train split (variants
+#: 1..10, :data:`REALISTIC_TRAIN_CASES` cases each) and val split (11..13, other layouts).
+REALISTIC_TRAIN_MAPS = tuple(range(1, 11))
+REALISTIC_VAL_MAPS = (11, 12, 13)
+REALISTIC_TRAIN_CASES = DEFAULT_TRAIN_CASES // len(REALISTIC_TRAIN_MAPS)
+REALISTIC_VAL_CASES = DEFAULT_VAL_CASES // len(REALISTIC_VAL_MAPS)
+
+#: The realistic data set (:class:`~scenarios.config.Realism` traffic on
+#: :class:`~scenarios.config.Geometry` maps), generated on demand with
+#: ``thomas-env generate --realistic --out DIR``: the case counts of :data:`DEFAULT_DATA` per
+#: scenario type and split, spread over 10 train maps and 3 other val maps per type; map ``v``
+#: of type ``k`` (0..3) has seed ``100 v + 10 (k + 1) + 3`` (train) or ``... + 4`` (val).
 REALISTIC_DATA: tuple[SplitSpec, ...] = tuple(
-    SplitSpec(sid, split, n, 10 * (k + 1) + (3 if split == "train" else 4))
+    SplitSpec(sid, split, n, 100 * v + 10 * (k + 1) + (3 if split == "train" else 4), v)
     for k, sid in enumerate(DEFAULT_SCENARIOS)
-    for split, n in (("train", DEFAULT_TRAIN_CASES), ("val", DEFAULT_VAL_CASES))
+    for split, n, maps in (("train", REALISTIC_TRAIN_CASES, REALISTIC_TRAIN_MAPS),
+                           ("val", REALISTIC_VAL_CASES, REALISTIC_VAL_MAPS))
+    for v in maps
 )
 
 
@@ -100,8 +136,11 @@ __all__ = [
     "DEFAULT_TRAIN_CASES",
     "DEFAULT_VAL_CASES",
     "REALISTIC_DATA",
+    "REALISTIC_TRAIN_MAPS",
+    "REALISTIC_VAL_MAPS",
     "SCENARIOS",
     "Crossing",
+    "Geometry",
     "Realism",
     "ScenarioConfig",
     "SpawnLane",
@@ -110,4 +149,5 @@ __all__ = [
     "generate_scenes",
     "get_scenario",
     "list_scenarios",
+    "map_variant",
 ]

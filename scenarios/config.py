@@ -42,7 +42,10 @@ ring at 66 degrees.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 from thomas_env.errors import ConfigError
 
@@ -164,6 +167,63 @@ class Realism:
                               f"{self.noise_correlation}")
         if self.max_agents < 2:
             raise ConfigError(f"Realism.max_agents must be >= 2, got {self.max_agents}")
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Randomised map geometry of the realistic data set: each map of a scenario type draws
+    its own road layout (:func:`map_variant`); the ranges are documented, with their sources,
+    in ``docs/data.md`` ("Realistic traffic"). Every range is a uniform draw per map.
+
+    Attributes:
+        lane_width: intersection lane width [m] (highway-env: 4.0).
+        corner_radius: intersection right-turn radius [m] (highway-env: 9.0).
+        crossing_angle: how far the priority road (legs 1 and 3) is turned from a right-angled
+            crossing [deg].
+        leg_jitter: each leg's own extra turn [deg].
+        roundabout_radius: ring radius [m] (highway-env: 20).
+        ring_lateral_acc: the ring's speed limit is ``sqrt(ring_lateral_acc * radius)``
+            [m/s2] (3.2 gives the default ring's 8 m/s at 20 m).
+        highway_lanes: lanes of ``highway-v0`` (integers, both ends included).
+        merge_lanes: main-road lanes of ``merge-v0`` (integers, both ends included).
+        merge_before, merge_converge, merge_parallel: lengths of the on-ramp's sections [m]
+            (highway-env: 150, 80, 80).
+    """
+
+    lane_width: tuple[float, float] = (3.0, 4.0)  # [m]
+    corner_radius: tuple[float, float] = (5.0, 12.0)  # [m]
+    crossing_angle: tuple[float, float] = (-20.0, 20.0)  # [deg]
+    leg_jitter: tuple[float, float] = (-6.0, 6.0)  # [deg]
+    roundabout_radius: tuple[float, float] = (14.0, 30.0)  # [m]
+    ring_lateral_acc: float = 3.2  # [m/s2]
+    highway_lanes: tuple[int, int] = (2, 5)
+    merge_lanes: tuple[int, int] = (1, 3)
+    merge_before: tuple[float, float] = (80.0, 200.0)  # [m]
+    merge_converge: tuple[float, float] = (50.0, 120.0)  # [m]
+    merge_parallel: tuple[float, float] = (50.0, 150.0)  # [m]
+
+    def __post_init__(self) -> None:
+        for name in ("lane_width", "corner_radius", "roundabout_radius", "merge_before",
+                     "merge_converge", "merge_parallel"):
+            lo, hi = getattr(self, name)
+            if not 0.0 < lo <= hi:
+                raise ConfigError(f"Geometry.{name} must be a range 0 < low <= high, got "
+                                  f"{(lo, hi)}")
+        for name in ("crossing_angle", "leg_jitter"):
+            lo, hi = getattr(self, name)
+            if not -30.0 <= lo <= hi <= 30.0:
+                raise ConfigError(f"Geometry.{name} must be a range within [-30, 30] deg, got "
+                                  f"{(lo, hi)}")
+        if self.roundabout_radius[1] > 30.0:
+            raise ConfigError("Geometry.roundabout_radius: highway-env's legs keep their "
+                              "length only up to a 30 m ring")
+        for name, least in (("highway_lanes", 1), ("merge_lanes", 1)):
+            lo, hi = getattr(self, name)
+            if not (isinstance(lo, int) and isinstance(hi, int) and least <= lo <= hi <= 6):
+                raise ConfigError(f"Geometry.{name} must be integers 1 <= low <= high <= 6, "
+                                  f"got {(lo, hi)}")
+        if self.ring_lateral_acc <= 0.0:
+            raise ConfigError("Geometry.ring_lateral_acc must be > 0")
 
 
 @dataclass(frozen=True)
@@ -347,6 +407,85 @@ SCENARIOS: dict[str, ScenarioConfig] = {
         description="intersection-v0 with two egos (highway-env's multi-agent intersection)",
     ),
 }
+
+
+#: scenario types whose map :func:`map_variant` can randomise
+VARIANT_SCENARIOS = ("highway-v0", "merge-v0", "roundabout-v0", "intersection-v0")
+#: the env of a randomised intersection map (legs at any angle, any lane width)
+SKEWED_INTERSECTION = "scenarios.geometry:SkewedIntersectionEnv"
+
+
+def variant_name(scenario_id: str, variant: int) -> str:
+    """File and map name of map ``variant`` of a scenario type: ``<scenario>-map<variant>``."""
+    return f"{scenario_id}-map{int(variant)}"
+
+
+def map_variant(scenario_id: str, variant: int, geometry: Geometry | None = None
+                ) -> ScenarioConfig:
+    """The config of map ``variant`` (>= 1) of a scenario type, its geometry drawn from
+    ``geometry`` (default :class:`Geometry`) with a generator seeded by ``variant`` alone.
+
+    The scenario id becomes :func:`variant_name`; the drawn values are kept in the config's
+    ``env_config`` (and, for the ring, ``speed_limit``), so :func:`describe_geometry` can list
+    them. Entry flows, parking lanes, crosswalks and stop lines follow the drawn layout.
+
+    Raises:
+        ConfigError: a scenario type without variants, or ``variant < 1``.
+    """
+    g = Geometry() if geometry is None else geometry
+    if scenario_id not in VARIANT_SCENARIOS:
+        raise ConfigError(f"map variants exist for {', '.join(VARIANT_SCENARIOS)}; got "
+                          f"{scenario_id!r}")
+    if int(variant) < 1:
+        raise ConfigError(f"map variants are numbered from 1, got {variant}")
+    base = get_scenario(scenario_id)
+    rng = np.random.default_rng([int(variant), VARIANT_SCENARIOS.index(scenario_id)])
+
+    def u(r) -> float:
+        return round(float(rng.uniform(*r)), 2)
+
+    name = variant_name(scenario_id, variant)
+    if scenario_id == "intersection-v0":
+        skew = u(g.crossing_angle)
+        angles = tuple(round(90.0 * (k + 1) + (skew if k % 2 else 0.0) + u(g.leg_jitter), 2)
+                       for k in range(4))
+        cfg = dict(base.env_config)
+        cfg.update(lane_width=u(g.lane_width), corner_radius=u(g.corner_radius),
+                   leg_angles=angles)
+        return replace(base, scenario_id=name, env_id=SKEWED_INTERSECTION,
+                       env_config=tuple(cfg.items()))
+    if scenario_id == "roundabout-v0":
+        radius = u(g.roundabout_radius)
+        cfg = dict(base.env_config)
+        cfg["roundabout_radius"] = radius
+        return replace(base, scenario_id=name, env_config=tuple(cfg.items()),
+                       speed_limit=round(math.sqrt(g.ring_lateral_acc * radius), 2))
+    if scenario_id == "highway-v0":
+        lanes = int(rng.integers(g.highway_lanes[0], g.highway_lanes[1] + 1))
+        cfg = dict(base.env_config)
+        cfg.update(lanes_count=lanes, vehicles_count=15 * lanes)
+        return replace(base, scenario_id=name, env_config=tuple(cfg.items()))
+    lanes = int(rng.integers(g.merge_lanes[0], g.merge_lanes[1] + 1))
+    cfg = dict(base.env_config)
+    cfg.update(lanes_count=lanes, vehicles_count=5 * lanes,
+               before_merge_length=u(g.merge_before), converge_merge_length=u(g.merge_converge),
+               parallel_merge_length=u(g.merge_parallel))
+    main = next(sp for sp in base.spawns if sp.lane[:2] == ("a", "b"))
+    ramp = next(sp for sp in base.spawns if sp.lane[:2] == ("j", "k"))
+    spawns = tuple(replace(main, lane=("a", "b", i)) for i in range(lanes)) + (ramp,)
+    return replace(base, scenario_id=name, env_config=tuple(cfg.items()), spawns=spawns)
+
+
+def describe_geometry(cfg: ScenarioConfig) -> dict:
+    """The drawn layout of a map variant (or of a default scenario): lanes, widths, radii,
+    angles and lengths as far as its env config sets them, plus the speed limit."""
+    keys = ("lanes_count", "lane_width", "corner_radius", "leg_angles", "roundabout_radius",
+            "before_merge_length", "converge_merge_length", "parallel_merge_length")
+    env = dict(cfg.env_config)
+    out = {k: env[k] for k in keys if k in env}
+    if cfg.speed_limit is not None:
+        out["speed_limit"] = cfg.speed_limit
+    return out
 
 
 def get_scenario(scenario_id: str) -> ScenarioConfig:

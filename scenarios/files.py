@@ -119,6 +119,7 @@ class _Job:
     compress: bool
     label: str
     realistic: bool = False
+    variant: int = 0
 
 
 def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
@@ -134,7 +135,11 @@ def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
         if queue is not None:
             queue.put((job.label, done, total))
 
-    scenes, lanes = generate_scenes(job.scenario, job.cases, job.seed, split=job.split,
+    from scenarios.config import map_variant
+
+    cfg = (get_scenario(job.scenario) if job.variant == 0
+           else map_variant(job.scenario, job.variant))
+    scenes, lanes = generate_scenes(cfg, job.cases, job.seed, split=job.split,
                                     progress=progress,
                                     realism=Realism() if job.realistic else None)
     with tempfile.TemporaryDirectory() as tmp:
@@ -258,32 +263,40 @@ def generate_files(
     compress: bool = False,
     progress: Callable[[int, int], None] | None = None,
     realistic: bool = False,
+    variant: int = 0,
 ) -> list[dict]:
     """Generate ``cases`` cases of ``scenario`` and write the map and the case file
-    (``realistic``: with :class:`~scenarios.config.Realism`'s traffic).
+    (``realistic``: with :class:`~scenarios.config.Realism`'s traffic; ``variant`` >= 1: on
+    the scenario's randomised map ``variant``, :func:`~scenarios.config.map_variant`).
 
-    Writes ``out/maps/<scenario>.osm`` and ``out/<split>/<scenario>_<split>.csv`` (``.csv.gz``
-    with ``compress``). The simulation runs in a worker process with a pinned numpy
-    (:data:`DISABLED_CPU_FEATURES`), so the bytes do not depend on the CPU's vector units.
+    Writes ``out/maps/<name>.osm`` and ``out/<split>/<name>_<split>.csv`` (``.csv.gz`` with
+    ``compress``), ``name`` being the scenario id or ``<scenario>-map<variant>``. The
+    simulation runs in a worker process with a pinned numpy (:data:`DISABLED_CPU_FEATURES`),
+    so the bytes do not depend on the CPU's vector units.
 
     Returns:
         One dict per file written: ``path``, ``kind`` (``map`` or the split), ``bytes`` and,
         for case files, ``cases``, ``agents`` (summed over cases) and ``rows``.
 
     Raises:
-        ConfigError: unknown scenario or split, negative case count.
+        ConfigError: unknown scenario or split, negative case count, a scenario without map
+            variants or a variant below 0.
     """
-    get_scenario(scenario)
+    from scenarios.config import map_variant
+
+    name = get_scenario(scenario).scenario_id
+    if variant != 0:
+        name = map_variant(scenario, variant).scenario_id
     if split not in SPLITS:
         raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     if cases < 0:
         raise ConfigError(f"cases must be >= 0, got {cases}")
-    job = _Job(scenario, int(cases), int(seed), split, bool(compress), scenario,
-               bool(realistic))
+    job = _Job(scenario, int(cases), int(seed), split, bool(compress), name,
+               bool(realistic), int(variant))
     cb = None if progress is None else (lambda _label, done, total: progress(done, total))
     (map_bytes, case_bytes, stats), = _run_jobs([job], 1, cb)
-    mp = map_path(out, scenario)
-    cp = case_file_path(out, scenario, split, compress)
+    mp = map_path(out, name)
+    cp = case_file_path(out, name, split, compress)
     _write(mp, map_bytes)
     _write(cp, case_bytes)
     return [_entry(mp, "map", len(map_bytes)), _entry(cp, split, len(case_bytes), stats)]
@@ -311,8 +324,8 @@ def generate_default(
         raise ConfigError("the realistic data set is not bundled: give an output folder")
     out = default_data_dir() if out is None else Path(out)
     specs = (REALISTIC_DATA if realistic else DEFAULT_DATA) if specs is None else tuple(specs)
-    jobs = [_Job(s.scenario, s.cases, s.seed, s.split, True, s.relpath, bool(realistic))
-            for s in specs]
+    jobs = [_Job(s.scenario, s.cases, s.seed, s.split, True, s.relpath, bool(realistic),
+                 s.variant) for s in specs]
     by_label = {s.relpath: s for s in specs}
     cb = None if progress is None else (
         lambda label, done, total: progress(by_label[label], done, total))
@@ -320,12 +333,12 @@ def generate_default(
     files: list[dict] = []
     maps: dict[str, bytes] = {}
     for spec, (map_bytes, case_bytes, stats) in zip(specs, results, strict=True):
-        mp = map_path(out, spec.scenario)
-        if spec.scenario in maps:
-            if maps[spec.scenario] != map_bytes:  # the map does not depend on the seed
-                raise ConfigError(f"{spec.scenario}: train and val runs gave different maps")
+        mp = map_path(out, spec.name)
+        if spec.name in maps:
+            if maps[spec.name] != map_bytes:  # the map does not depend on the seed
+                raise ConfigError(f"{spec.name}: train and val runs gave different maps")
         else:
-            maps[spec.scenario] = map_bytes
+            maps[spec.name] = map_bytes
             _write(mp, map_bytes)
             files.append(_entry(mp, "map", len(map_bytes)))
         cp = out / spec.relpath

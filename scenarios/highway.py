@@ -344,6 +344,11 @@ def make_env(cfg: ScenarioConfig):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        if ":" in cfg.env_id:  # a thomas-env class (a randomised map), "module:Class"
+            import importlib
+
+            module, name = cfg.env_id.split(":")
+            return getattr(importlib.import_module(module), name)(config=cfg.env_config_dict)
         return gym.make(cfg.env_id, config=cfg.env_config_dict)
 
 

@@ -41,16 +41,6 @@ def test_bad_realism_is_refused(field, value):
         Realism(**{field: value})
 
 
-def test_realistic_data_set_has_its_own_seeds():
-    import scenarios
-
-    default = {s.seed for s in scenarios.DEFAULT_DATA}
-    real = [s.seed for s in scenarios.REALISTIC_DATA]
-    assert len(set(real)) == len(real) and not default & set(real)
-    assert [(s.scenario, s.split, s.cases) for s in scenarios.REALISTIC_DATA] == \
-        [(s.scenario, s.split, s.cases) for s in scenarios.DEFAULT_DATA]
-
-
 def test_same_seed_same_realistic_cases(intersection):
     noisy, _, _ = intersection
     again, _ = hw.generate_scenes("intersection-v0", 12, seed=3, realism=Realism())
@@ -200,11 +190,11 @@ def test_realistic_set_files_equal_single_file_runs(tmp_path):
     from scenarios import SplitSpec
     from scenarios.files import generate_default, generate_files
 
-    spec = SplitSpec("merge-v0", "val", 2, 24)
+    spec = SplitSpec("merge-v0", "val", 2, 24, variant=11)
     generate_default(tmp_path / "set", specs=(spec,), workers=1, realistic=True)
     generate_files("merge-v0", 2, 24, tmp_path / "one", split="val", compress=True,
-                   realistic=True)
-    assert (tmp_path / "set" / spec.relpath).read_bytes() == \
-        (tmp_path / "one" / spec.relpath).read_bytes()
+                   realistic=True, variant=11)
+    for rel in (spec.relpath, "maps/merge-v0-map11.osm"):
+        assert (tmp_path / "set" / rel).read_bytes() == (tmp_path / "one" / rel).read_bytes()
     with pytest.raises(ConfigError, match="not bundled"):
         generate_default(None, specs=(spec,), realistic=True)

@@ -7,9 +7,13 @@
   (:data:`scenarios.DEFAULT_DATA`: train and val splits of four scenario types, fixed seeds)
   byte for byte; without ``--out`` it rewrites the bundled folder in place.
 * ``thomas-env generate --realistic --out DIR`` writes the realistic data set
-  (:data:`scenarios.REALISTIC_DATA`: the default layout with :class:`scenarios.Realism`'s
-  parked cars, stop lines, pedestrians and cyclists, per-driver behaviour and sizes, tracker
-  noise); ``--scenario NAME --realistic`` writes one such file.
+  (:data:`scenarios.REALISTIC_DATA`: the default case counts on randomised maps,
+  :class:`scenarios.Geometry`, with :class:`scenarios.Realism`'s parked cars, stop lines,
+  pedestrians and cyclists, per-driver behaviour and sizes, tracker noise);
+  ``--scenario NAME --realistic`` writes one such file.
+* ``--scenario NAME --map N`` generates on the scenario type's randomised map ``N``
+  (``DIR/maps/NAME-mapN.osm``, ``DIR/<split>/NAME-mapN_<split>.csv``), with or without
+  ``--realistic``.
 * ``thomas-env generate --list`` lists the scenario ids.
 
 Progress goes to stderr; ``--json`` prints one JSON object on stdout: ``files`` (path, kind,
@@ -63,6 +67,10 @@ def register(app: typer.Typer) -> None:
             help="Realistic traffic (docs/data.md): with --scenario, one file; alone, the "
                  "whole realistic data set (train and val of the four default scenario "
                  "types) under --out."),
+        variant: int = typer.Option(
+            0, "--map",
+            help="With --scenario: generate on the scenario type's randomised map N >= 1 "
+                 "(docs/data.md, 'Randomised maps'); 0: the scenario's own map."),
         list_only: bool = typer.Option(False, "--list", help="List the scenario ids."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -81,6 +89,9 @@ def register(app: typer.Typer) -> None:
         from scenarios import files as sf
 
         t0 = time.perf_counter()
+        if variant and scenario is None:
+            raise ConfigError("--map N picks a randomised map of one scenario type: give "
+                              "--scenario")
         if realistic and scenario is None:
             if default:
                 raise ConfigError("--default is the bundled data; --realistic alone writes the "
@@ -106,13 +117,16 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError("give --scenario NAME (see --list) or --default")
             if out is None:
                 raise ConfigError("give --out DIR for the generated files")
-            scenarios.get_scenario(scenario)
-            _stderr(f"generating {cases} {split} cases of {scenario} (seed {seed}) in {out}")
+            name = scenarios.get_scenario(scenario).scenario_id
+            if variant:
+                name = scenarios.map_variant(scenario, variant).scenario_id
+            _stderr(f"generating {cases} {split} cases of {name} (seed {seed}) in {out}")
 
             show = _Progress()
             files = sf.generate_files(
                 scenario, cases, seed, out, split=split, compress=gzip_out,
-                progress=lambda done, total: show(scenario, done, total), realistic=realistic)
+                progress=lambda done, total: show(name, done, total), realistic=realistic,
+                variant=variant)
         seconds = time.perf_counter() - t0
         summary = {
             "files": files,
