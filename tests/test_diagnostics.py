@@ -75,3 +75,57 @@ def test_evaluate_shuffle_modes_adds_a_row_per_predictor(capsys):
     assert set(rows) == {"kinematic-ctra-v0", "kinematic-ctra-v0[modes shuffled]"}
     assert rows["kinematic-ctra-v0[modes shuffled]"]["minFDE"] == pytest.approx(
         rows["kinematic-ctra-v0"]["minFDE"])
+
+
+# ------------------------------------------------------------------------------------------
+# standing_motion: how far a predictor moves agents that stood still in their history
+
+
+class _Shift(Predictor):
+    """Every mode moves every agent ``metres`` along x from its last position; the most
+    probable mode (index 1) by ``metres``, the others not at all."""
+
+    num_modes = 2
+
+    def __init__(self, metres: float) -> None:
+        self.metres = metres
+        self.name = f"shift-{metres}"
+
+    def predict(self, snapshot: Snapshot) -> JointPrediction:
+        h = snapshot.history
+        last = np.stack([h.x[:, -1], h.y[:, -1]], axis=1)
+        tr = np.repeat(last[None, :, None, :], 30, axis=2).repeat(2, axis=0)
+        tr[1, :, :, 0] += self.metres
+        return JointPrediction(trajectories=tr, probabilities=np.array([0.3, 0.7]))
+
+
+def test_standing_motion_counts_the_standing_agents_the_top_mode_moves():
+    from thomas_env.data.windows import real_check_scenes
+    from thomas_env.evaluation.diagnostics import standing_motion
+
+    scenes = real_check_scenes()
+    still = standing_motion(_Shift(0.0), scenes)
+    far = standing_motion(_Shift(2.5), scenes)
+    near = standing_motion(_Shift(0.5), scenes)
+    assert still["agents"] == far["agents"] == near["agents"] > 10  # the real windows' queue
+    assert still["moved_share"] == 0.0 and still["mean_m"] == pytest.approx(0.0)
+    assert far["moved_share"] == 1.0 and far["mean_m"] == pytest.approx(2.5)
+    assert near["moved_share"] == 0.0
+    # a wider standing radius takes in more agents
+    assert standing_motion(_Shift(0.0), scenes, still=0.5)["agents"] > still["agents"]
+    assert standing_motion(_Shift(0.0), scenes[:0]) == {"agents": 0, "mean_m": None,
+                                                        "moved_share": None}
+
+
+def test_real_check_reports_standing_motion():
+    from thomas_env.evaluation.benchmark import run_real_check
+
+    rep = run_real_check(["constant-velocity-v0", _Shift(3.0)])
+    rows = {r["predictor"]: r for r in rep["results"]}
+    assert rows["constant-velocity-v0"]["standing_agents"] > 10
+    assert rows["constant-velocity-v0"]["standing_moved_share"] == 0.0
+    assert rows["shift-3.0"]["standing_moved_share"] == 1.0
+    from thomas_env.evaluation.tables import real_check_markdown
+
+    md = real_check_markdown({"real_check": rep, "results": []})
+    assert "| shift-3.0 |" in md and "100.0 of" in md

@@ -225,7 +225,10 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
 
     Returns:
         ``{"source", "cases", "results": [rows as evaluate --json]}`` or
-        ``{"skipped": reason}``.
+        ``{"skipped": reason}``. Each row also has ``standing_agents``, ``standing_moved_m``
+        and ``standing_moved_share``: the scored agents that stood still in their history and
+        how far the top scene mode moves them
+        (:func:`thomas_env.evaluation.diagnostics.standing_motion`).
     """
     from thomas_env.data.windows import real_check_dir, real_check_scenes
 
@@ -239,12 +242,27 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
     if note is not None:
         note(f"real-traffic check: {len(predictors)} predictor(s) on {len(scenes)} Argoverse 2 "
              "window(s)")
-    res = evaluate(list(predictors), scenes, config, RunOptions(
+    from thomas_env.evaluation.diagnostics import standing_motion
+    from thomas_env.predictor import make_predictor
+
+    objs = [make_predictor(p) if isinstance(p, str) else p for p in predictors]
+    res = evaluate(objs, scenes, config, RunOptions(
         progress=run.progress, threads=run.threads,
         settings={"data": "real-traffic check (Argoverse 2)", "split": "windows"}))
+    cfg = EvaluationConfig() if config is None else config
+    rows = res.rows()
+    by_name = {getattr(o, "name", None): o for o in objs}
+    for row in rows:
+        obj = by_name.get(row["predictor"])
+        st = {"agents": 0, "mean_m": None, "moved_share": None} if obj is None else \
+            standing_motion(obj, scenes, history_steps=cfg.history_steps,
+                            future_steps=cfg.future_steps)
+        row["standing_agents"] = st["agents"]
+        row["standing_moved_m"] = st["mean_m"]
+        row["standing_moved_share"] = st["moved_share"]
     return {"source": "Argoverse 2 scenario 0a1e6f0a-1817-4a98-b02e-db8c9327d151 (Austin), "
                       "10 + 30 step windows every 10 steps; CC BY-NC-SA 4.0",
-            "cases": len(scenes), "results": res.rows()}
+            "cases": len(scenes), "results": rows}
 
 
 def run_benchmark(config: BenchmarkConfig | None = None, run: RunOptions | None = None, *,

@@ -184,11 +184,18 @@ def real_check_markdown(report: dict) -> str:
     if "results" not in real:
         return f"Real-traffic check: {real.get('skipped', 'not run')}.\n"
     val = {r["predictor"]: r for r in report.get("results", [])}
-    head = "| predictor | " + " | ".join(f"{m} val / real" for m in REAL_CHECK_METRICS) + " |"
+    head = ("| predictor | " + " | ".join(f"{m} val / real" for m in REAL_CHECK_METRICS)
+            + " | standing moved > 1 m (real) |")
     lines = [f"Real-traffic check beside the split ({real['cases']} windows of "
              f"{real['source']}). Distances in m, rates in %. Models trained on generated "
-             "scenes only: the real column is the warning light.", "", head,
-             "|---" * (1 + len(REAL_CHECK_METRICS)) + "|"]
+             "scenes only: the real column is the warning light. Last column: share of the "
+             "scored agents that stood still in their history (within 0.1 m) whose most "
+             "probable mode moves them more than 1 m.", "", head,
+             "|---" * (2 + len(REAL_CHECK_METRICS)) + "|"]
+
+    def standing(r) -> str:
+        share = r.get("standing_moved_share")
+        return "-" if share is None else f"{100 * share:.1f} of {r['standing_agents']}"
 
     def cell(r, m):
         v = None if r is None else r.get(m)
@@ -199,5 +206,6 @@ def real_check_markdown(report: dict) -> str:
     for r in real["results"]:
         v = val.get(r["predictor"])
         lines.append(f"| {r['predictor']} | " + " | ".join(
-            f"{cell(v, m)} / {cell(r, m)}" for m in REAL_CHECK_METRICS) + " |")
+            f"{cell(v, m)} / {cell(r, m)}" for m in REAL_CHECK_METRICS)
+            + f" | {standing(r)} |")
     return "\n".join(lines) + "\n"
