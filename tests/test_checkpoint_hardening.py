@@ -64,6 +64,7 @@ SHIPPED = {
     "heatmap-learned-joint-v0": REPO / "predictors/ablations/checkpoints/"
                                        "heatmap-learned-joint-v0.pt",
     "thomas-conditional-v0": REPO / "predictors/thomas/checkpoints/thomas-conditional-v0.pt",
+    "thomas-realistic-v0": REPO / "predictors/thomas/checkpoints/thomas-realistic-v0.pt",
 }
 CONFIG_CLS = {
     "thomas-v0": ThomasConfig,
@@ -74,6 +75,7 @@ CONFIG_CLS = {
     "heatmap-learned-marginal-v0": LearnedSamplingConfig,
     "heatmap-learned-joint-v0": LearnedSamplingConfig,
     "thomas-conditional-v0": ConditionalThomasConfig,
+    "thomas-realistic-v0": ThomasConfig,
 }
 
 

@@ -129,3 +129,18 @@ def test_real_check_reports_standing_motion():
 
     md = real_check_markdown({"real_check": rep, "results": []})
     assert "| shift-3.0 |" in md and "100.0 of" in md
+
+
+def test_realistic_weights_keep_standing_agents_standing():
+    """On the real windows the bundled-data THOMAS moves nearly every standing agent (it never
+    saw one); the weights trained on the realistic set move none of them more than 1 m."""
+    from thomas_env.data.windows import real_check_scenes
+    from thomas_env.evaluation.diagnostics import standing_motion
+    from thomas_env.predictor import make_predictor
+
+    scenes = real_check_scenes()
+    shipped = standing_motion(make_predictor("thomas-v0"), scenes)
+    realistic = standing_motion(make_predictor("thomas-realistic-v0"), scenes)
+    assert shipped["agents"] == realistic["agents"] > 10
+    assert shipped["moved_share"] > 0.9
+    assert realistic["moved_share"] == 0.0 and realistic["mean_m"] < 1.0

@@ -244,6 +244,11 @@ BUILTINS: dict[str, PredictorSpec] = {s.id: s for s in (
              "encoding; the ego follows the plan (conditional prediction)",
              trainer="predictors.thomas.conditional_train:train",
              checkpoint="predictors/thomas/checkpoints/thomas-conditional-v0.pt"),
+    _builtin("thomas-realistic-v0", "predictors.thomas.predictor:ThomasRealisticPredictor",
+             "not in the paper: thomas-v0's model trained on the realistic generated set "
+             "(randomised maps, parked and queued cars, pedestrians; 6 epochs, seed 0)",
+             trainer=_THOMAS_TRAIN,
+             checkpoint="predictors/thomas/checkpoints/thomas-realistic-v0.pt"),
     _builtin("thomas-occupancy-aware-v0",
              "predictors.thomas.predictor:ThomasOccupancyAwarePredictor",
              "not in the paper: thomas-v0 whose sampler picks 2..K avoid the other agents' "

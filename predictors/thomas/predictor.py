@@ -40,6 +40,8 @@ from thomas_env.predictor import Predictor
 
 #: the checkpoint shipped with the package
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "thomas-v0.pt"
+#: ``thomas-realistic-v0``'s weights: the same model trained on the realistic generated set
+REALISTIC_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "thomas-realistic-v0.pt"
 #: endpoint samplers of :class:`ThomasPredictor` (``"mr"``: the paper's)
 SAMPLERS = ("mr", "occupancy")
 
@@ -210,3 +212,22 @@ class ThomasOccupancyAwarePredictor(ThomasPredictor):
 
     name = "thomas-occupancy-aware-v0"
     default_sampler = "occupancy"
+
+
+class ThomasRealisticPredictor(ThomasPredictor):
+    """``thomas-realistic-v0``: ``thomas-v0``'s model and recipe trained on the realistic
+    generated set (``thomas-env generate --realistic``: randomised maps, parked and queued
+    cars, pedestrians and cyclists, tracker noise; 6 epochs, seed 0) instead of the bundled
+    scenes; loads :data:`REALISTIC_CHECKPOINT` unless ``checkpoint=`` is given."""
+
+    name = "thomas-realistic-v0"
+
+    def __init__(self, checkpoint: str | os.PathLike | None = None, **kwargs) -> None:
+        if checkpoint is None and kwargs.get("model") is None:
+            if not REALISTIC_CHECKPOINT.is_file():
+                raise CheckpointError(
+                    f"{REALISTIC_CHECKPOINT}: the shipped thomas-realistic-v0 checkpoint is "
+                    "missing; make it with `thomas-env generate --realistic --out DIR` and "
+                    "`thomas-env train --predictor thomas-v0 --data DIR --out PATH`")
+            checkpoint = REALISTIC_CHECKPOINT
+        super().__init__(checkpoint, **kwargs)
