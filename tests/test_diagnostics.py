@@ -128,7 +128,7 @@ def test_real_check_reports_standing_motion():
     from thomas_env.evaluation.tables import real_check_markdown
 
     md = real_check_markdown({"real_check": rep, "results": []})
-    assert "| shift-3.0 |" in md and "100.0 of" in md
+    assert "| shift-3.0 |" in md and "100.0 % of" in md
 
 
 def test_realistic_weights_keep_standing_agents_standing():

@@ -195,7 +195,7 @@ def real_check_markdown(report: dict) -> str:
 
     def standing(r) -> str:
         share = r.get("standing_moved_share")
-        return "-" if share is None else f"{100 * share:.1f} of {r['standing_agents']}"
+        return "-" if share is None else f"{100 * share:.1f} % of {r['standing_agents']}"
 
     def cell(r, m):
         v = None if r is None else r.get(m)
