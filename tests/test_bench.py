@@ -83,3 +83,27 @@ def test_bench_loop_structure():
     assert r["factor_16"] == r["sizes"]["16"]["factor"] and r["device"] == "cpu"
     text = loop.format_result(r)
     assert "factor_16" in text and "batched" in text
+
+
+@pytest.mark.parametrize("name", ["metrics", "data", "env", "loop", "thomas", "train", "gpu"])
+def test_cli_options_bind_to_every_bench(name):
+    """What ``thomas-env bench NAME`` passes, with its default options, is what the bench's
+    ``run`` takes (``bench loop`` once got ``precision=`` it has no parameter for)."""
+    import importlib
+    import inspect
+
+    from thomas_env.commands.bench import BENCHES, bench_kwargs
+
+    assert name in BENCHES
+    run = importlib.import_module(BENCHES[name]).run
+    kwargs = bench_kwargs(name, run, quick=True, device=None, precision=None, data=None)
+    inspect.signature(run).bind(**kwargs)
+    takes = inspect.signature(run).parameters
+    assert ("device" in kwargs) == ("device" in takes)
+    if "device" in kwargs:
+        assert kwargs["device"] == "cpu"  # auto, on a machine without CUDA in the tests
+    if "precision" not in takes:
+        from thomas_env.errors import ConfigError
+
+        with pytest.raises(ConfigError, match="does not take --precision"):
+            bench_kwargs(name, run, quick=True, device=None, precision="bf16-mixed", data=None)

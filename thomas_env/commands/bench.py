@@ -35,6 +35,31 @@ BENCHES = {
 }
 
 
+def bench_kwargs(name: str, run, *, quick: bool, device: str | None, precision: str | None,
+                 data: str | None) -> dict:
+    """The keyword arguments of benchmark ``name``'s ``run`` for the given options: only those
+    its signature takes (``--device`` defaults to ``auto`` where it does, resolved to the
+    device used); an option it does not take is a :class:`ConfigError`."""
+    params = inspect.signature(run).parameters
+    kwargs: dict = {"quick": quick}
+    given = {"device": device, "precision": precision, "data": data}
+    for key, value in given.items():
+        if key in params:
+            if key == "device" and value is None:
+                value = "auto"
+            if value is not None:
+                kwargs[key] = value
+        elif value is not None:
+            raise ConfigError(f"bench {name} does not take --{key}")
+    if "device" in kwargs:
+        dev, prec = resolve_device_option(kwargs["device"], kwargs.get("precision"),
+                                          f"bench {name}")
+        kwargs["device"] = dev
+        if "precision" in params:  # a bench without --precision runs in float32
+            kwargs["precision"] = prec
+    return kwargs
+
+
 def register(app: typer.Typer) -> None:
     @app.command("bench")
     def bench(
@@ -51,20 +76,8 @@ def register(app: typer.Typer) -> None:
         if name not in BENCHES:
             raise ConfigError(f"unknown benchmark {name!r}; choose one of {', '.join(BENCHES)}")
         mod = importlib.import_module(BENCHES[name])
-        params = inspect.signature(mod.run).parameters
-        kwargs: dict = {"quick": quick}
-        given = {"device": device, "precision": precision, "data": data}
-        for key, value in given.items():
-            if key in params:
-                if key == "device" and value is None:
-                    value = "auto"
-                if value is not None:
-                    kwargs[key] = value
-            elif value is not None:
-                raise ConfigError(f"bench {name} does not take --{key}")
-        if "device" in kwargs:
-            kwargs["device"], kwargs["precision"] = resolve_device_option(
-                kwargs["device"], kwargs.get("precision"), f"bench {name}")
+        kwargs = bench_kwargs(name, mod.run, quick=quick, device=device, precision=precision,
+                              data=data)
         result = mod.run(**kwargs)
         if json_out:
             typer.echo(json.dumps(result, indent=None, sort_keys=False))
