@@ -28,6 +28,7 @@ from scenarios.config import (
     SpawnLane,
     get_scenario,
     map_variant,
+    scenario_config,
     variant_name,
 )
 
@@ -65,11 +66,6 @@ class SplitSpec:
     def relpath(self) -> str:
         """Path of the file inside the data folder."""
         return f"{self.split}/{self.name}_{self.split}.csv.gz"
-
-    def config(self) -> ScenarioConfig:
-        """The generator config: the scenario's, or its map variant's."""
-        return (get_scenario(self.scenario) if self.variant == 0
-                else map_variant(self.scenario, self.variant))
 
 
 #: Train cases per scenario type in the bundled data.
@@ -150,4 +146,5 @@ __all__ = [
     "get_scenario",
     "list_scenarios",
     "map_variant",
+    "scenario_config",
 ]

@@ -476,6 +476,13 @@ def map_variant(scenario_id: str, variant: int, geometry: Geometry | None = None
     return replace(base, scenario_id=name, env_config=tuple(cfg.items()), spawns=spawns)
 
 
+def scenario_config(scenario_id: str, variant: int = 0) -> ScenarioConfig:
+    """The generator config of ``scenario_id`` on its own map (``variant`` 0) or on its
+    randomised map ``variant`` (:func:`map_variant`); :class:`ConfigError` for an unknown id
+    or variant."""
+    return get_scenario(scenario_id) if variant == 0 else map_variant(scenario_id, variant)
+
+
 def describe_geometry(cfg: ScenarioConfig) -> dict:
     """The drawn layout of a map variant (or of a default scenario): lanes, widths, radii,
     angles and lengths as far as its env config sets them, plus the speed limit."""

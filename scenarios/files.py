@@ -31,7 +31,7 @@ from scenarios import (
     SplitSpec,
     default_data_dir,
 )
-from scenarios.config import get_scenario
+from scenarios.config import scenario_config
 from thomas_env.errors import ConfigError
 
 SPLITS = ("train", "val")
@@ -135,12 +135,8 @@ def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
         if queue is not None:
             queue.put((job.label, done, total))
 
-    from scenarios.config import map_variant
-
-    cfg = (get_scenario(job.scenario) if job.variant == 0
-           else map_variant(job.scenario, job.variant))
-    scenes, lanes = generate_scenes(cfg, job.cases, job.seed, split=job.split,
-                                    progress=progress,
+    scenes, lanes = generate_scenes(scenario_config(job.scenario, job.variant), job.cases,
+                                    job.seed, split=job.split, progress=progress,
                                     realism=Realism() if job.realistic else None)
     with tempfile.TemporaryDirectory() as tmp:
         mp = Path(tmp) / "map.osm"
@@ -282,11 +278,7 @@ def generate_files(
         ConfigError: unknown scenario or split, negative case count, a scenario without map
             variants or a variant below 0.
     """
-    from scenarios.config import map_variant
-
-    name = get_scenario(scenario).scenario_id
-    if variant != 0:
-        name = map_variant(scenario, variant).scenario_id
+    name = scenario_config(scenario, variant).scenario_id
     if split not in SPLITS:
         raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     if cases < 0:

@@ -46,8 +46,9 @@ REALISTIC_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "thomas-realistic-v0.pt"
 SAMPLERS = ("mr", "occupancy")
 
 
-def load_model(checkpoint: str | os.PathLike | None = None) -> tuple[ThomasModel, dict]:
-    """Build a :class:`ThomasModel` from a checkpoint (default: the shipped one).
+def load_model(checkpoint: str | os.PathLike | None = None, *,
+               default: Path = DEFAULT_CHECKPOINT) -> tuple[ThomasModel, dict]:
+    """Build a :class:`ThomasModel` from a checkpoint (``None``: the shipped ``default``).
 
     Returns:
         (model in eval mode, the checkpoint's ``meta`` dict).
@@ -59,7 +60,7 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> tuple[ThomasModel
             ``encoder.hidden``, with the allowed range; checked before any tensor is
             allocated), or parameters that do not match (named with both shapes).
     """
-    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    path = Path(checkpoint) if checkpoint is not None else Path(default)
     if checkpoint is None and not path.is_file():
         raise CheckpointError(
             f"{path}: the shipped THOMAS checkpoint is missing; train one with "
@@ -100,6 +101,8 @@ class ThomasPredictor(DevicePlacement, ScenePredictor, Predictor):
     joint = True
     #: the sampler used when ``sampler=`` is not given
     default_sampler = "mr"
+    #: the checkpoint loaded when neither ``checkpoint=`` nor ``model=`` is given
+    default_checkpoint = DEFAULT_CHECKPOINT
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, *,
                  model: ThomasModel | None = None, hard: bool | None = None,
@@ -119,7 +122,7 @@ class ThomasPredictor(DevicePlacement, ScenePredictor, Predictor):
         self.occupancy = occupancy if occupancy is not None else OccupancyConfig()
         self.resolve_for(model, device)  # a bad device fails before the checkpoint is read
         if model is None:
-            model, meta = load_model(checkpoint)
+            model, meta = load_model(checkpoint, default=self.default_checkpoint)
         else:
             meta = {}
         self.model = model
@@ -221,13 +224,4 @@ class ThomasRealisticPredictor(ThomasPredictor):
     scenes; loads :data:`REALISTIC_CHECKPOINT` unless ``checkpoint=`` is given."""
 
     name = "thomas-realistic-v0"
-
-    def __init__(self, checkpoint: str | os.PathLike | None = None, **kwargs) -> None:
-        if checkpoint is None and kwargs.get("model") is None:
-            if not REALISTIC_CHECKPOINT.is_file():
-                raise CheckpointError(
-                    f"{REALISTIC_CHECKPOINT}: the shipped thomas-realistic-v0 checkpoint is "
-                    "missing; make it with `thomas-env generate --realistic --out DIR` and "
-                    "`thomas-env train --predictor thomas-v0 --data DIR --out PATH`")
-            checkpoint = REALISTIC_CHECKPOINT
-        super().__init__(checkpoint, **kwargs)
+    default_checkpoint = REALISTIC_CHECKPOINT

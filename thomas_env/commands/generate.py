@@ -117,9 +117,7 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError("give --scenario NAME (see --list) or --default")
             if out is None:
                 raise ConfigError("give --out DIR for the generated files")
-            name = scenarios.get_scenario(scenario).scenario_id
-            if variant:
-                name = scenarios.map_variant(scenario, variant).scenario_id
+            name = scenarios.scenario_config(scenario, variant).scenario_id
             _stderr(f"generating {cases} {split} cases of {name} (seed {seed}) in {out}")
 
             show = _Progress()
