@@ -35,6 +35,7 @@ COMMAND_MODULES = (
     "thomas_env.commands.score",
     "thomas_env.commands.predict",
     "thomas_env.commands.evaluate",
+    "thomas_env.commands.seeds",
     "thomas_env.commands.preprocess",
     "thomas_env.commands.train",
     "thomas_env.commands.render",

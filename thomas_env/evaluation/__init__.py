@@ -15,7 +15,8 @@ and :class:`RunOptions`), :mod:`~thomas_env.evaluation.results` (what it returns
 :mod:`~thomas_env.evaluation.report` (tables and the writers of report folders),
 :mod:`~thomas_env.evaluation.paper` (the THOMAS paper's table rows and published numbers),
 :mod:`~thomas_env.evaluation.tables` (those tables laid out),
-:mod:`~thomas_env.evaluation.benchmark` (:func:`run_benchmark`: the tables rerun).
+:mod:`~thomas_env.evaluation.benchmark` (:func:`run_benchmark`: the tables rerun),
+:mod:`~thomas_env.evaluation.seeds` (several training runs per model: means with t intervals).
 """
 
 from thomas_env.evaluation.benchmark import BenchmarkConfig, run_benchmark

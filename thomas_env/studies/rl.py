@@ -36,7 +36,6 @@ The result says whether predictions help at this budget; it is the measurement, 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -52,9 +51,6 @@ CONDITIONS = ("none", "predictions", "ground_truth")
 #: turn at a 1 m radius at speed and leave the road within 3 steps; measured on 10,000 PPO
 #: steps, route progress 0.54 with the defaults and 0.995 with these
 RL_DYNAMICS = (("normalize_actions", True), ("max_curvature", 0.15), ("max_accel", 4.0))
-#: two-sided 95 % Student-t quantiles for 1..10 degrees of freedom
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
-       9: 2.262, 10: 2.228}
 
 
 @dataclass(frozen=True)
@@ -150,13 +146,10 @@ def evaluate_policy(model, env, episodes: int) -> dict:
 
 
 def _interval(values) -> dict:
-    v = np.asarray(values, dtype=np.float64)
-    n = v.size
-    mean = float(v.mean())
-    if n < 2:
-        return {"mean": mean, "low": mean, "high": mean, "n": n}
-    half = T95.get(n - 1, 1.96) * float(v.std(ddof=1)) / math.sqrt(n)
-    return {"mean": mean, "low": mean - half, "high": mean + half, "n": n}
+    """Mean and 95 % t interval over runs (:func:`thomas_env.evaluation.seeds.t_interval`)."""
+    from thomas_env.evaluation.seeds import t_interval
+
+    return t_interval(values)
 
 
 def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
