@@ -294,6 +294,58 @@ def test_dropout_keeps_loss_and_reference_agents_and_drops_the_fraction(crowd,
     assert abs(dropped / context - p) < 0.05
 
 
+def _lane_key(c):
+    return np.round(c, 9).tobytes()
+
+
+def test_map_crop_leaves_a_loss_agent_off_the_lane_graph_and_keeps_the_rest_intact(bundled):
+    prep = training_window(bundled[1], CFG)
+    loss = prep.agent_index[:2]
+    orig = {_lane_key(c): i for i, c in enumerate(prep.lane_ctr)}
+    orig_edges = {r: {tuple(e) for e in prep.edges[r].tolist()} for r in prep.edges}
+    cropped = off = 0
+    for seed in range(40):
+        out = augment_window(prep, Augmentation(map_crop=1.0), seed, reference=None,
+                             loss_idx=loss)
+        # agents, histories and futures untouched
+        for name in ("agent_index", "last_xy", "hx", "hy", "hyaw", "fxy", "static"):
+            assert np.array_equal(getattr(out, name), getattr(prep, name)), name
+        m = out.lane_ctr.shape[0]
+        assert 1 <= m <= prep.lane_ctr.shape[0]
+        if m == prep.lane_ctr.shape[0]:
+            continue
+        cropped += 1
+        # kept lanelets are original ones, in order, and their relations are the originals'
+        idx = [orig[_lane_key(c)] for c in out.lane_ctr]
+        assert idx == sorted(idx)
+        for r, e in out.edges.items():
+            assert e.dtype == np.int64 and (e < m).all()
+            assert {(idx[a], idx[b]) for a, b in e.tolist()} == {
+                x for x in orig_edges[r] if x[0] in idx and x[1] in idx}, r
+        pts = out.lane_ctr.reshape(-1, 2)
+        nearest = [np.hypot(*(pts - prep.last_xy[a]).T).min() for a in loss]
+        off += max(nearest) > 3.0
+    assert cropped >= 30  # a crop only fails to apply when it would take every lanelet
+    assert off >= 10      # and then a loss agent's nearest lane point lies metres away
+
+
+def test_map_crop_draws_from_its_own_stream(bundled):
+    prep = training_window(bundled[0], CFG)
+    loss = prep.agent_index[:1]
+    base = augment_window(prep, ALL, 11, reference=None, loss_idx=loss)
+    both = augment_window(prep, dataclasses.replace(ALL, map_crop=0.7), 11, reference=None,
+                          loss_idx=loss)
+    for name in ("agent_index", "hx", "hy", "hyaw", "last_yaw", "present"):
+        assert np.array_equal(getattr(base, name), getattr(both, name)), name
+    assert Augmentation(map_crop=0.5).active and "map_crop=0.5" in \
+        Augmentation(map_crop=0.5).describe()
+    assert augment_window(prep, Augmentation(map_crop=1.0), 0, reference=None,
+                          loss_idx=np.zeros(0, int)) is not None  # no loss agent: no crop
+    out = augment_window(prep, Augmentation(map_crop=1.0), 0, reference=None,
+                         loss_idx=np.zeros(0, int))
+    assert np.array_equal(out.lane_ctr, prep.lane_ctr)
+
+
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), p=st.floats(0.0, 1.0))
 def test_dropout_property_never_drops_protected_agents(crowd, seed, p):
@@ -388,6 +440,7 @@ def test_augmented_run_resumes_exactly_and_with_workers(tmp_path):
 
 
 @pytest.mark.parametrize("kw", [{"reflect": -0.1}, {"reflect": 1.5}, {"agent_dropout": 2},
+                                {"map_crop": 1.5},
                                 {"history_noise": -1.0}, {"heading_noise": float("nan")},
                                 {"rotate": 1}, {"reflect": "0.5"}])
 def test_bad_values_are_config_errors(kw):
@@ -445,7 +498,7 @@ def test_cli_augment_options_reach_fit_and_survive_a_resume(data_root, tmp_path,
     meta = torch.load(out, weights_only=True)["meta"]
     assert meta["train_config"]["augment"] == {"rotate": True, "reflect": 0.5,
                                                "agent_dropout": 0.2, "history_noise": 0.1,
-                                               "heading_noise": 0.02}
+                                               "heading_noise": 0.02, "map_crop": 0.0}
     assert "--augment-reflect 0.5" in meta["command"] and "--augment-rotate" in meta["command"]
     # --resume without --augment-* keeps the run's augmentation
     assert main([*base, "--epochs", "2", "--resume", str(out)]) == 0

@@ -566,6 +566,13 @@ class Augmentation:
             (``fut``, ``fut_valid``, ``loss_mask``) never change.
         heading_noise: std [rad] of the Gaussian noise added to the heading of every
             observed past history step (the current heading kept, as for ``history_noise``).
+        map_crop: probability [0, 1] of cropping the map the way recorded maps are cropped
+            (an Argoverse 2 log map ends some tens of metres from the AV's path; parking lots
+            and driveways have no lanes): a half-plane of uniform direction is removed whose
+            edge lies :data:`MAP_CROP_DEPTH` (uniform) behind a uniformly chosen loss agent, so
+            that agent is left off the lane graph; every lanelet whose centerline lies wholly
+            inside the half-plane goes, with its relations. A crop that would remove every
+            lanelet is not applied. Not in the paper (its training maps are complete).
 
     Every field's type and range is checked on construction (:data:`AUGMENT_RULES`); a bad
     one raises :class:`~predictors.common.fields.ConfigFieldError` (a ``ConfigError``).
@@ -576,6 +583,7 @@ class Augmentation:
     agent_dropout: float = 0.0  # probability per context agent
     history_noise: float = 0.0  # [m]
     heading_noise: float = 0.0  # [rad]
+    map_crop: float = 0.0  # probability
 
     def __post_init__(self) -> None:
         check_fields(self, AUGMENT_RULES)
@@ -584,7 +592,7 @@ class Augmentation:
     def active(self) -> bool:
         """Whether any option is on (else samples are exactly the plain ones)."""
         return bool(self.rotate or self.reflect > 0 or self.agent_dropout > 0
-                    or self.history_noise > 0 or self.heading_noise > 0)
+                    or self.history_noise > 0 or self.heading_noise > 0 or self.map_crop > 0)
 
     def describe(self) -> str:
         """``"rotate, reflect=0.5, agent_dropout=0.1"``: the options that are on ('off')."""
@@ -601,7 +609,10 @@ AUGMENT_RULES = {
     "agent_dropout": Real(0.0, 1.0, unit="(probability)"),
     "history_noise": Real(0.0, 100.0, unit="[m]"),
     "heading_noise": Real(0.0, math.pi, unit="[rad]"),
+    "map_crop": Real(0.0, 1.0, unit="(probability)"),
 }
+#: [m] range of how far behind the crop's edge the chosen agent lies (:attr:`Augmentation.map_crop`)
+MAP_CROP_DEPTH = (0.0, 30.0)
 
 #: the left/right relations swapped by a reflection
 _MIRRORED = {"left": "right", "right": "left"}
@@ -619,7 +630,9 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
 
     Each option draws from its own stream (``SeedSequence(seed).spawn``), so turning one on
     or off leaves the others' draws unchanged. Order: history noise, reflection, rotation,
-    then agent dropout (the rows of the dropped agents removed).
+    agent dropout (the rows of the dropped agents removed), then the map crop (in the
+    original frame, which rotation and reflection do not change for the lanes' relation to
+    the agents).
 
     Args:
         prep: the window (original frame; N present agents, H history steps).
@@ -633,8 +646,8 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
     """
     if not aug.active:
         return prep
-    g_noise, g_reflect, g_rotate, g_drop = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4))
+    g_noise, g_reflect, g_rotate, g_drop, g_crop = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(5))
     n, h = prep.hx.shape
     hx, hy, hyaw, hvy = prep.hx, prep.hy, prep.hyaw, prep.hvy
     last_xy, last_yaw, lane_ctr, edges, fxy = (prep.last_xy, prep.last_yaw, prep.lane_ctr,
@@ -675,7 +688,36 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
             if out.fxy is not None:
                 rows.update(fxy=out.fxy[keep], fval=out.fval[keep])
             out = dataclasses.replace(out, present=present, **rows)
+    if aug.map_crop > 0 and g_crop.random() < aug.map_crop:
+        out = _crop_map(out, g_crop, loss_idx)
     return out
+
+
+def _crop_map(out: PreparedScene, rng: np.random.Generator,
+              loss_idx: np.ndarray) -> PreparedScene:
+    """``out`` without the lanelets wholly inside a random half-plane that holds a loss
+    agent (:attr:`Augmentation.map_crop`), in ``out``'s original frame (a reflection mirrors
+    its positions and lanes alike)."""
+    m = out.lane_ctr.shape[0]
+    cand = np.asarray(loss_idx, dtype=np.int64)
+    if m == 0 or cand.size == 0:
+        return out
+    agent = int(cand[rng.integers(cand.size)])
+    theta = rng.uniform(-np.pi, np.pi)
+    depth = rng.uniform(*MAP_CROP_DEPTH)
+    u = np.array([np.cos(theta), np.sin(theta)])
+    # the half-plane {p : (p - a) . u > -depth}: the agent lies depth inside it
+    inside = ((out.lane_ctr - out.last_xy[agent]) @ u > -depth).all(axis=1)  # (M,)
+    if inside.all() or not inside.any():
+        return out
+    keep = ~inside
+    new_index = np.cumsum(keep) - 1
+    edges = {}
+    for rel, e in out.edges.items():
+        e = np.asarray(e, dtype=np.int64).reshape(-1, 2)
+        ok = keep[e[:, 0]] & keep[e[:, 1]]
+        edges[rel] = new_index[e[ok]].astype(np.int64).reshape(-1, 2)
+    return dataclasses.replace(out, lane_ctr=out.lane_ctr[keep], edges=edges)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,8 @@
                      [--device auto|cpu|cuda|cuda:N] [--precision 32|bf16-mixed]
                      [--accumulate K] [--workers N] [--model-config JSON] [--val-data PATH]
                      [--augment-rotate] [--augment-reflect P] [--augment-dropout P]
-                     [--augment-history-noise M] [--augment-heading-noise RAD] [--json]
+                     [--augment-history-noise M] [--augment-heading-noise RAD]
+                     [--augment-map-crop P] [--json]
 
 Trainers are looked up in :data:`TRAINERS`, a view of the ``trainer`` field of the predictor
 registry (:class:`thomas_env.predictor.PredictorSpec`; predictor id -> ``"module:function"``,
@@ -203,7 +204,8 @@ def _model_config(text: str | None) -> dict | None:
 AUGMENT_OPTIONS = {"rotate": "--augment-rotate", "reflect": "--augment-reflect",
                    "agent_dropout": "--augment-dropout",
                    "history_noise": "--augment-history-noise",
-                   "heading_noise": "--augment-heading-noise"}
+                   "heading_noise": "--augment-heading-noise",
+                   "map_crop": "--augment-map-crop"}
 
 
 def augmentation_of(**given):
@@ -301,6 +303,10 @@ def register(app: typer.Typer) -> None:
         augment_heading_noise: float = typer.Option(
             None, "--augment-heading-noise", metavar="RAD", help="Augmentation: std [rad] of "
             "Gaussian noise on past history headings."),
+        augment_map_crop: float = typer.Option(
+            None, "--augment-map-crop", metavar="P", help="Augmentation: probability in "
+            "[0, 1] of cropping the map so that a loss agent is left off the lane graph (as "
+            "recorded maps end)."),
     ) -> None:
         """Train PREDICTOR on --data (progress and per-epoch validation on stderr)."""
         fn = get_trainer(predictor)
@@ -319,7 +325,8 @@ def register(app: typer.Typer) -> None:
         augment = augmentation_of(rotate=augment_rotate, reflect=augment_reflect,
                                   agent_dropout=augment_dropout,
                                   history_noise=augment_history_noise,
-                                  heading_noise=augment_heading_noise)
+                                  heading_noise=augment_heading_noise,
+                                  map_crop=augment_map_crop)
         from predictors.common.device import check_precision, resolve_device
 
         dev = resolve_device(device)
@@ -369,7 +376,8 @@ def register(app: typer.Typer) -> None:
                 ("--workers", workers or None), ("--model-config", model_config),
                 ("--augment-reflect", augment_reflect), ("--augment-dropout", augment_dropout),
                 ("--augment-history-noise", augment_history_noise),
-                ("--augment-heading-noise", augment_heading_noise)]
+                ("--augment-heading-noise", augment_heading_noise),
+                ("--augment-map-crop", augment_map_crop)]
         command = " ".join(["thomas-env", "train"] + [
             f"{k} {shlex.quote(str(v))}" for k, v in opts if v is not None])
         if augment_rotate is not None:
