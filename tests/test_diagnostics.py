@@ -144,3 +144,76 @@ def test_realistic_weights_keep_standing_agents_standing():
     assert shipped["agents"] == realistic["agents"] > 10
     assert shipped["moved_share"] > 0.9
     assert realistic["moved_share"] == 0.0 and realistic["mean_m"] < 1.0
+
+
+# ------------------------------------------------------------------------------------------
+# error_bands: minFDE by speed and by distance from the lane graph
+
+
+class _Oracle(Predictor):
+    """Mode 0 (most probable) is the logged future plus ``offset`` metres along x."""
+
+    num_modes = 2
+
+    def __init__(self, scenes, offset: float = 0.0) -> None:
+        self.futures = {s.scene_id: (s.trajectory.x, s.trajectory.y) for s in scenes}
+        self.offset = offset
+        self.name = f"oracle+{offset}"
+
+    def predict(self, snapshot: Snapshot) -> JointPrediction:
+        x, y = self.futures[snapshot.scene_id]
+        t = slice(snapshot.step + 1, snapshot.step + 1 + snapshot.future_steps)
+        tr = np.stack([x[:, t], y[:, t]], -1)[None].repeat(2, 0).astype(np.float64)
+        tr[0, ..., 0] += self.offset
+        tr[1, ..., 0] += 50.0
+        return JointPrediction(trajectories=tr, probabilities=np.array([0.8, 0.2]))
+
+
+def test_lane_distance_is_the_distance_to_the_nearest_centerline_segment():
+    from thomas_env.evaluation.diagnostics import lane_distance
+
+    lanes = synthetic_scene(num_agents=2, seed=0).lanes
+    c = np.concatenate([c for c in lanes.centerlines if len(c) >= 2])
+    # points on the centerlines are at distance 0, whatever the point spacing
+    mid = (lanes.centerlines[0][:-1] + lanes.centerlines[0][1:]) / 2
+    assert np.allclose(lane_distance(lanes, mid), 0.0, atol=1e-9)
+    far = c.max(0) + np.array([0.0, 100.0])
+    assert lane_distance(lanes, far[None])[0] >= 100.0 - 1e-9
+    assert lane_distance(lanes, np.zeros((0, 2))).shape == (0,)
+
+
+def test_error_bands_put_every_scored_agent_in_one_band_with_its_error():
+    from thomas_env.data.windows import real_check_scenes
+    from thomas_env.evaluation.diagnostics import error_bands
+
+    scenes = real_check_scenes()
+    exact = error_bands(_Oracle(scenes), scenes)
+    off = error_bands(_Oracle(scenes, 2.0), scenes)
+    top1 = error_bands(_Oracle(scenes, 2.0), scenes, k=1)
+    assert exact["agents"] == off["agents"] > 50
+    for r in (exact, off):
+        for key in ("speed", "lane_distance"):
+            assert sum(b["agents"] for b in r[key]) == r["agents"]
+    assert exact["minFDE"] == pytest.approx(0.0, abs=1e-6)
+    assert off["minFDE"] == pytest.approx(2.0) and top1["minFDE"] == pytest.approx(2.0)
+    # the real windows hold standing agents and agents off the cropped AV2 map
+    assert exact["speed"][0]["agents"] > 20 and exact["lane_distance"][-1]["agents"] > 0
+    assert exact["speed"][-1]["high"] is None
+    # predictions given are used instead of predicting again
+    p = _Oracle(scenes, 1.0)
+    preds = [p.predict(Snapshot.from_scene(s)) for s in scenes]
+    assert error_bands(None, scenes, predictions=preds)["minFDE"] == pytest.approx(1.0)
+    with pytest.raises(ValueError):
+        error_bands(None, scenes, predictions=preds[:2])
+
+
+def test_real_check_and_evaluate_report_bands(capsys):
+    from thomas_env.evaluation.benchmark import run_real_check
+
+    rep = run_real_check(["kinematic-ctra-v0"])
+    b = rep["results"][0]["bands"]
+    assert b["agents"] > 50 and len(b["speed"]) == 4 and len(b["lane_distance"]) == 4
+    assert main(["evaluate", "-p", "constant-velocity-v0", "--max-cases", "4", "--bands",
+                 "--json", "--no-progress"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["bands"]["constant-velocity-v0"]["agents"] > 0

@@ -171,8 +171,34 @@ def _run_and_report(predictors: list, scenes: list, config, run, *, json_out: bo
         from thomas_env.evaluation.report import scenario_table
 
         console.print(scenario_table(result))
+    if (extra or {}).get("bands"):
+        console.print(bands_table(extra["bands"]))
     for note in (extra or {}).get("skipped", []):
         _err(f"skipped {note['predictor']}: {note['reason']}")
+
+
+def bands_table(bands: dict):
+    """A rich table of :func:`thomas_env.evaluation.diagnostics.error_bands` results, one row
+    per predictor: agents and minFDE [m] in each speed and lane-distance band."""
+    from rich.table import Table
+
+    first = next(iter(bands.values()))
+
+    def label(b, unit):
+        hi = "inf" if b["high"] is None else f"{b['high']:g}"
+        return f"{b['low']:g}-{hi} {unit}"
+
+    t = Table(title="minFDE \\[m] by speed and by distance from the lane graph (agents)")
+    t.add_column("predictor")
+    for b in first["speed"]:
+        t.add_column(label(b, "m/s"), justify="right")
+    for b in first["lane_distance"]:
+        t.add_column(label(b, "m off lanes"), justify="right")
+    for name, r in bands.items():
+        cells = [f"{b['minFDE']:.2f} ({b['agents']})" if b["minFDE"] is not None else "-"
+                 for b in (*r["speed"], *r["lane_distance"])]
+        t.add_row(name, *cells)
+    return t
 
 
 #: the options evaluate and benchmark share, one definition each: name -> (default, flag, help)
@@ -242,6 +268,11 @@ def register(app: typer.Typer) -> None:
             help="Also break the metrics down by scenario (the case id before '/': an "
                  "INTERACTION location, a generated scenario id); --json adds 'by_scenario'.",
         ),
+        bands: bool = typer.Option(
+            False, "--bands",
+            help="Also break each predictor's marginal minFDE (K modes) down by the agents' "
+                 "speed and by their distance from the lane graph (off-map agents); --json "
+                 "adds 'bands'."),
         shuffle_seed: int = typer.Option(
             0, "--shuffle-seed", help="Seed of the first --shuffle-modes draw."),
         shuffle_repeats: int = typer.Option(
@@ -291,9 +322,21 @@ def register(app: typer.Typer) -> None:
                      for x in (p, *(ShuffledModes(p, seed=s, label_seed=shuffle_repeats > 1)
                                     for s in seeds))]
         scenes, where = load_eval_scenes(data, split, max_cases)
+        extra = None
+        if bands:
+            from thomas_env.evaluation.diagnostics import error_bands
+            from thomas_env.predictor import make_predictor, place_predictor
+
+            preds = [make_predictor(p) if isinstance(p, str) else p for p in preds]
+            _err(f"--bands: minFDE by speed and by lane distance, {len(preds)} predictor(s)")
+            extra = {"bands": {}}
+            for p in preds:
+                extra["bands"][getattr(p, "name", type(p).__name__)] = error_bands(
+                    place_predictor(p, dev, prec), scenes, k=k, history_steps=history_steps, future_steps=future_steps,
+                    batch_size=batch_size)
         _run_and_report(preds, scenes, config,
                         replace(run, settings={"data": where, "split": split}),
-                        json_out=json_out, by_scenario=by_scenario)
+                        json_out=json_out, by_scenario=by_scenario, extra=extra)
 
     @app.command("benchmark")
     def benchmark_cmd(

@@ -228,7 +228,9 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
         ``{"skipped": reason}``. Each row also has ``standing_agents``, ``standing_moved_m``
         and ``standing_moved_share``: the scored agents that stood still in their history and
         how far the top scene mode moves them
-        (:func:`thomas_env.evaluation.diagnostics.standing_motion`).
+        (:func:`thomas_env.evaluation.diagnostics.standing_motion`), and ``bands``: minFDE by
+        speed and by distance from the lane graph
+        (:func:`thomas_env.evaluation.diagnostics.error_bands`).
     """
     from thomas_env.data.windows import real_check_dir, real_check_scenes
 
@@ -242,7 +244,8 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
     if note is not None:
         note(f"real-traffic check: {len(predictors)} predictor(s) on {len(scenes)} Argoverse 2 "
              "window(s)")
-    from thomas_env.evaluation.diagnostics import standing_motion
+    from thomas_env.datatypes import Snapshot
+    from thomas_env.evaluation.diagnostics import error_bands, standing_motion
     from thomas_env.predictor import make_predictor
 
     objs = [make_predictor(p) if isinstance(p, str) else p for p in predictors]
@@ -252,14 +255,22 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
     cfg = EvaluationConfig() if config is None else config
     rows = res.rows()
     by_name = {getattr(o, "name", None): o for o in objs}
+    snaps = [Snapshot.from_scene(sc, history_steps=cfg.history_steps,
+                                 future_steps=cfg.future_steps) for sc in scenes]
     for row in rows:
         obj = by_name.get(row["predictor"])
-        st = {"agents": 0, "mean_m": None, "moved_share": None} if obj is None else \
-            standing_motion(obj, scenes, history_steps=cfg.history_steps,
-                            future_steps=cfg.future_steps)
+        st = {"agents": 0, "mean_m": None, "moved_share": None}
+        bands = None
+        if obj is not None:  # one prediction pass serves both diagnostics
+            preds = obj.predict_batch(snaps)
+            kw = {"history_steps": cfg.history_steps, "future_steps": cfg.future_steps,
+                  "predictions": preds}
+            st = standing_motion(obj, scenes, **kw)
+            bands = error_bands(obj, scenes, k=cfg.metric.k, **kw)
         row["standing_agents"] = st["agents"]
         row["standing_moved_m"] = st["mean_m"]
         row["standing_moved_share"] = st["moved_share"]
+        row["bands"] = bands
     return {"source": "Argoverse 2 scenario 0a1e6f0a-1817-4a98-b02e-db8c9327d151 (Austin), "
                       "10 + 30 step windows every 10 steps; CC BY-NC-SA 4.0",
             "cases": len(scenes), "results": rows}

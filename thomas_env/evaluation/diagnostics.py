@@ -69,9 +69,10 @@ STANDING_RADIUS = 0.1  # [m]
 MOVED_DISTANCE = 1.0  # [m]
 
 
-def standing_motion(predictor: Predictor, scenes: Sequence, *, still: float = STANDING_RADIUS,
-                    moved: float = MOVED_DISTANCE, history_steps: int | None = None,
-                    future_steps: int | None = None, batch_size: int = 64) -> dict:
+def standing_motion(predictor: Predictor | None, scenes: Sequence, *,
+                    still: float = STANDING_RADIUS, moved: float = MOVED_DISTANCE,
+                    history_steps: int | None = None, future_steps: int | None = None,
+                    batch_size: int = 64, predictions: Sequence | None = None) -> dict:
     """How far ``predictor`` moves the scored agents that stood still in their history.
 
     An agent stands when it is scored (``tracks_to_predict``), valid at the current step and
@@ -85,33 +86,149 @@ def standing_motion(predictor: Predictor, scenes: Sequence, *, still: float = ST
         still: standing radius [m]. moved: displacement that counts as moving it [m].
         history_steps, future_steps: snapshot lengths (default: the snapshot's defaults).
         batch_size: snapshots per ``predict_batch``.
+        predictions: the predictor's predictions of ``scenes`` (one per scene, made from
+            these snapshots) to use instead of predicting again; then ``predictor`` may be
+            None.
 
     Returns:
         ``{"agents": n, "mean_m": mean displacement [m] (None when n = 0),
         "moved_share": share displaced more than ``moved`` (0..1, None when n = 0)}``.
     """
+    snaps, preds = _predicted(predictor, scenes, history_steps, future_steps, batch_size,
+                              predictions)
+    dist: list[float] = []
+    for snap, pred in zip(snaps, preds, strict=True):
+        top = int(np.argmax(np.asarray(pred.probabilities)))
+        h = snap.history
+        scored = np.asarray(snap.tracks_to_predict, dtype=bool)
+        for a in np.flatnonzero(scored & h.valid[:, -1]):
+            v = h.valid[a]
+            if v.sum() < 2:
+                continue
+            x, y = h.x[a][v], h.y[a][v]
+            if np.hypot(x - x[-1], y - y[-1]).max() > still:
+                continue
+            end = np.asarray(pred.trajectories)[top, a, -1]
+            dist.append(float(np.hypot(end[0] - x[-1], end[1] - y[-1])))
+    d = np.asarray(dist)
+    return {"agents": int(d.size), "mean_m": float(d.mean()) if d.size else None,
+            "moved_share": float((d > moved).mean()) if d.size else None}
+
+
+#: [m/s] speed bands of :func:`error_bands` (the last observed step's speed)
+SPEED_BANDS = (0.0, 0.5, 3.0, 8.0, float("inf"))
+#: [m] bands of the distance from an agent's current position to the nearest lane centerline
+LANE_BANDS = (0.0, 2.0, 5.0, 15.0, float("inf"))
+
+
+def lane_distance(lanes, xy: np.ndarray) -> np.ndarray:
+    """(N,) distance [m] from each point of ``xy`` (N, 2) to the nearest segment of any lane
+    centerline of ``lanes`` (a :class:`~thomas_env.datatypes.LaneGraph`); inf without lanes."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    segs = [np.stack([c[:-1], c[1:]], 1) for c in lanes.centerlines if len(c) >= 2]
+    singles = [c for c in lanes.centerlines if len(c) == 1]
+    if singles:
+        segs.append(np.stack([np.concatenate(singles)] * 2, 1))
+    if not segs or xy.shape[0] == 0:
+        return np.full(xy.shape[0], np.inf)
+    s = np.concatenate(segs).astype(np.float64)  # (S, 2, 2)
+    a, d = s[:, 0], s[:, 1] - s[:, 0]
+    rel = xy[:, None] - a[None]  # (N, S, 2)
+    t = np.clip((rel * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
+    near = rel - t[..., None] * d
+    return np.hypot(near[..., 0], near[..., 1]).min(axis=1)
+
+
+def error_bands(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
+                speed_bands: Sequence[float] = SPEED_BANDS,
+                lane_bands: Sequence[float] = LANE_BANDS, history_steps: int | None = None,
+                future_steps: int | None = None, batch_size: int = 64,
+                predictions: Sequence | None = None) -> dict:
+    """Each scored agent's marginal minFDE over the ``k`` most probable scene modes, grouped
+    by its speed at the current step and by its distance from the lane graph: where a
+    predictor loses (standing, slow or fast agents; agents on the lanes or off the map).
+
+    An agent counts when it is scored, valid at the current step and logged at the last
+    predicted step. Bands are half-open ``[low, high)``.
+
+    Args:
+        predictor: any predictor.
+        scenes: scenes whose current step is the last history step, with the logged future.
+        k: modes taken, most probable first.
+        speed_bands: band edges [m/s]; lane_bands: band edges [m].
+        history_steps, future_steps: snapshot lengths (default: the snapshot's defaults).
+        batch_size: snapshots per ``predict_batch``.
+        predictions: as for :func:`standing_motion`.
+
+    Returns:
+        ``{"agents": n, "minFDE": mean [m], "speed": [{"low", "high", "agents", "minFDE"}],
+        "lane_distance": [...]}`` (minFDE None for an empty band, high None for the
+        unbounded last band).
+    """
+    snaps, preds = _predicted(predictor, scenes, history_steps, future_steps, batch_size,
+                              predictions)
+    rows: list[tuple[float, float, float]] = []  # (speed, lane distance, minFDE)
+    for sc, snap, pred in zip(scenes, snaps, preds, strict=True):
+        tr = np.asarray(pred.trajectories)
+        order = np.argsort(-np.asarray(pred.probabilities), kind="stable")[:k]
+        horizon = tr.shape[2]
+        t_end = snap.step + horizon
+        if t_end >= sc.num_steps:
+            continue
+        h = snap.history
+        log = sc.trajectory
+        scored = np.asarray(snap.tracks_to_predict, dtype=bool) & h.valid[:, -1]
+        agents = np.flatnonzero(scored & np.asarray(log.valid[:, t_end], dtype=bool))
+        if agents.size == 0:
+            continue
+        here = np.stack([h.x[agents, -1], h.y[agents, -1]], -1)
+        lane_d = lane_distance(snap.lanes, here)
+        for j, a in enumerate(agents):
+            end = tr[order, a, -1]  # (k, 2)
+            fde = np.hypot(end[:, 0] - log.x[a, t_end], end[:, 1] - log.y[a, t_end]).min()
+            speed = float(np.hypot(h.vx[a, -1], h.vy[a, -1]))
+            rows.append((speed, float(lane_d[j]), float(fde)))
+    r = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+
+    def bands(col: int, edges: Sequence[float]) -> list[dict]:
+        out = []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            sel = (r[:, col] >= lo) & (r[:, col] < hi)
+            out.append({"low": float(lo), "high": float(hi) if np.isfinite(hi) else None,
+                        "agents": int(sel.sum()),
+                        "minFDE": float(r[sel, 2].mean()) if sel.any() else None})
+        return out
+
+    return {"agents": int(r.shape[0]), "minFDE": float(r[:, 2].mean()) if r.size else None,
+            "speed": bands(0, speed_bands), "lane_distance": bands(1, lane_bands)}
+
+
+def _predicted(predictor, scenes: Sequence, history_steps: int | None,
+               future_steps: int | None, batch_size: int, given: Sequence | None
+               ) -> tuple[list[Snapshot], list[JointPrediction]]:
+    """The scenes' snapshots and ``given`` (checked to be one per snapshot) or
+    ``predictor``'s predictions of them, in batches."""
     kw = {}
     if history_steps is not None:
         kw["history_steps"] = int(history_steps)
     if future_steps is not None:
         kw["future_steps"] = int(future_steps)
     snaps = [Snapshot.from_scene(sc, **kw) for sc in scenes]
-    dist: list[float] = []
-    for i in range(0, len(snaps), max(1, int(batch_size))):
-        chunk = snaps[i:i + batch_size]
-        for snap, pred in zip(chunk, predictor.predict_batch(chunk), strict=True):
-            top = int(np.argmax(np.asarray(pred.probabilities)))
-            h = snap.history
-            scored = np.asarray(snap.tracks_to_predict, dtype=bool)
-            for a in np.flatnonzero(scored & h.valid[:, -1]):
-                v = h.valid[a]
-                if v.sum() < 2:
-                    continue
-                x, y = h.x[a][v], h.y[a][v]
-                if np.hypot(x - x[-1], y - y[-1]).max() > still:
-                    continue
-                end = np.asarray(pred.trajectories)[top, a, -1]
-                dist.append(float(np.hypot(end[0] - x[-1], end[1] - y[-1])))
-    d = np.asarray(dist)
-    return {"agents": int(d.size), "mean_m": float(d.mean()) if d.size else None,
-            "moved_share": float((d > moved).mean()) if d.size else None}
+    return snaps, _predictions(predictor, snaps, batch_size, given)
+
+
+def _predictions(predictor, snaps: Sequence[Snapshot], batch_size: int,
+                 given: Sequence | None) -> list[JointPrediction]:
+    """``given`` (checked to be one per snapshot) or ``predictor``'s, in batches."""
+    if given is not None:
+        given = list(given)
+        if len(given) != len(snaps):
+            raise ValueError(f"predictions: {len(given)} for {len(snaps)} scenes")
+        return given
+    if predictor is None:
+        raise ValueError("give a predictor or its predictions")
+    out: list[JointPrediction] = []
+    step = max(1, int(batch_size))
+    for i in range(0, len(snaps), step):
+        out.extend(predictor.predict_batch(list(snaps[i:i + step])))
+    return out
