@@ -249,6 +249,18 @@ BUILTINS: dict[str, PredictorSpec] = {s.id: s for s in (
              "(randomised maps, parked and queued cars, pedestrians; 6 epochs, seed 0)",
              trainer=_THOMAS_TRAIN,
              checkpoint="predictors/thomas/checkpoints/thomas-realistic-v0.pt"),
+    _builtin("ilvm-realistic-v0", "predictors.ilvm.predictor:ILVMRealisticPredictor",
+             "not in the paper: ilvm-v0's model trained on the realistic generated set "
+             "(6 epochs, seed 0, as thomas-realistic-v0)",
+             trainer="predictors.ilvm.train:train",
+             checkpoint="predictors/ilvm/checkpoints/ilvm-realistic-v0.pt"),
+    _builtin("scene-transformer-realistic-v0",
+             "predictors.scene_transformer.predictor:SceneTransformerRealisticPredictor",
+             "not in the paper: scene-transformer-v0's model trained on the realistic "
+             "generated set (6 epochs, seed 0, as thomas-realistic-v0)",
+             trainer="predictors.scene_transformer.train:train",
+             checkpoint="predictors/scene_transformer/checkpoints/"
+                        "scene-transformer-realistic-v0.pt"),
     _builtin("thomas-occupancy-aware-v0",
              "predictors.thomas.predictor:ThomasOccupancyAwarePredictor",
              "not in the paper: thomas-v0 whose sampler picks 2..K avoid the other agents' "

@@ -15,7 +15,8 @@ What a model brings (:func:`fit` arguments):
 * ``predictor_factory(model) -> predictor`` for the per-epoch validation metrics (computed with
   :mod:`thomas_env.metrics` on the validation scenes).
 
-Reproducibility: the learning rate is a function of the epoch (:meth:`TrainConfig.lr_at`), the shuffling and every random draw of epoch ``e`` come from
+Reproducibility: the learning rate is a function of the epoch (:meth:`TrainConfig.lr_at`), the
+shuffling and every random draw of epoch ``e`` come from
 ``np.random.default_rng([seed, e])`` and torch is re-seeded with ``seed + e`` at the start of
 each epoch, so a run resumed from the checkpoint of epoch ``e`` continues exactly as the
 uninterrupted run would (same thread count assumed). A checkpoint is written after every

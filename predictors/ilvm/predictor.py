@@ -11,6 +11,8 @@ from predictors.ilvm.model import ILVMModel
 
 #: the checkpoint shipped with the package (trained on the bundled train split; see README)
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "ilvm-v0.pt"
+#: ``ilvm-realistic-v0``'s weights: the same model trained on the realistic generated set
+REALISTIC_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "ilvm-realistic-v0.pt"
 
 
 class ILVMPredictor(CheckpointDevice, CheckpointPredictor):
@@ -31,3 +33,14 @@ class ILVMPredictor(CheckpointDevice, CheckpointPredictor):
     default_checkpoint = DEFAULT_CHECKPOINT
     predictor_id = "ilvm-v0"
     name = "ilvm-v0"
+
+
+class ILVMRealisticPredictor(ILVMPredictor):
+    """``ilvm-realistic-v0``: ``ilvm-v0``'s model and recipe trained on the realistic generated
+    set (``thomas-env generate --realistic``; 6 epochs, seed 0, as ``thomas-realistic-v0``)
+    instead of the bundled scenes; loads :data:`REALISTIC_CHECKPOINT` unless ``checkpoint=``
+    is given."""
+
+    default_checkpoint = REALISTIC_CHECKPOINT
+    predictor_id = "ilvm-realistic-v0"
+    name = "ilvm-realistic-v0"

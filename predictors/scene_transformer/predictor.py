@@ -10,6 +10,8 @@ from predictors.scene_transformer.model import SceneTransformerConfig, SceneTran
 
 #: the checkpoint shipped with the package (trained on the bundled train split; see README)
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "scene-transformer-v0.pt"
+#: ``scene-transformer-realistic-v0``'s weights: the same model trained on the realistic set
+REALISTIC_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "scene-transformer-realistic-v0.pt"
 
 
 class SceneTransformerPredictor(CheckpointDevice, CheckpointPredictor):
@@ -31,3 +33,14 @@ class SceneTransformerPredictor(CheckpointDevice, CheckpointPredictor):
     default_checkpoint = DEFAULT_CHECKPOINT
     predictor_id = "scene-transformer-v0"
     name = "scene-transformer-v0"
+
+
+class SceneTransformerRealisticPredictor(SceneTransformerPredictor):
+    """``scene-transformer-realistic-v0``: ``scene-transformer-v0``'s model and recipe trained
+    on the realistic generated set (``thomas-env generate --realistic``; 6 epochs, seed 0, as
+    ``thomas-realistic-v0``) instead of the bundled scenes; loads :data:`REALISTIC_CHECKPOINT`
+    unless ``checkpoint=`` is given."""
+
+    default_checkpoint = REALISTIC_CHECKPOINT
+    predictor_id = "scene-transformer-realistic-v0"
+    name = "scene-transformer-realistic-v0"
