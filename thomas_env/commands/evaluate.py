@@ -332,8 +332,8 @@ def register(app: typer.Typer) -> None:
             extra = {"bands": {}}
             for p in preds:
                 extra["bands"][getattr(p, "name", type(p).__name__)] = error_bands(
-                    place_predictor(p, dev, prec), scenes, k=k, history_steps=history_steps, future_steps=future_steps,
-                    batch_size=batch_size)
+                    place_predictor(p, dev, prec), scenes, k=k, history_steps=history_steps,
+                    future_steps=future_steps, batch_size=batch_size)
         _run_and_report(preds, scenes, config,
                         replace(run, settings={"data": where, "split": split}),
                         json_out=json_out, by_scenario=by_scenario, extra=extra)

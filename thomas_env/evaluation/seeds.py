@@ -147,14 +147,15 @@ def checkpoint_seed(path: str) -> int | None:
     return None if seed is None else int(seed)
 
 
-def _runs(group: SeedGroup, threads: int | None) -> list[tuple[int | None, object]]:
-    """(seed, predictor object) per training run of ``group``, named ``NAME/sSEED``."""
+def _runs(group: SeedGroup, threads: int | None) -> list[tuple[int | None, str | None, object]]:
+    """(seed, checkpoint, predictor object) per training run of ``group``, named
+    ``NAME/sSEED`` (the shipped weights: seed and checkpoint None, named ``NAME/shipped``)."""
     from thomas_env.predictor import make_predictor
 
     if not group.checkpoints:
         p = make_predictor(group.predictor)
         _rename(p, f"{group.name}/shipped")
-        return [(None, p)]
+        return [(None, None, p)]
     out, seen = [], set()
     for i, path in enumerate(group.checkpoints):
         seed = checkpoint_seed(path)
@@ -172,7 +173,7 @@ def _runs(group: SeedGroup, threads: int | None) -> list[tuple[int | None, objec
             kwargs.pop("threads", None)
             p = make_predictor(group.predictor, **kwargs)
         _rename(p, f"{group.name}/s{seed}")
-        out.append((seed, p))
+        out.append((seed, path, p))
     return out
 
 
@@ -228,9 +229,7 @@ def run_seed_table(groups: Sequence[SeedGroup], datasets: Mapping[str, Sequence 
     run = RunOptions(progress=False) if run is None else run
     say = note or (lambda _msg: None)
     runs = {g.name: _runs(g, run.threads) for g in groups}
-    path_of = {g.name: dict(zip([s for s, _ in runs[g.name]],
-                                g.checkpoints or (None,), strict=True)) for g in groups}
-    objs = [p for g in groups for _, p in runs[g.name]]
+    objs = [p for g in groups for _, _, p in runs[g.name]]
     out: dict = {"metrics": list(SEED_METRICS),
                  "groups": [{"name": g.name, "predictor": g.predictor,
                              "checkpoints": list(g.checkpoints)} for g in groups],
@@ -256,9 +255,9 @@ def run_seed_table(groups: Sequence[SeedGroup], datasets: Mapping[str, Sequence 
         ds: dict = {"cases": cases, "groups": {}, "diffs": {}}
         for g in groups:
             gr = []
-            for seed, p in runs[g.name]:
+            for seed, path, p in runs[g.name]:
                 row = rows[p.name]
-                rec = {"seed": seed, "checkpoint": path_of[g.name][seed],
+                rec = {"seed": seed, "checkpoint": path,
                        **{m: row.get(m) for m in SEED_METRICS}}
                 if "standing_moved_share" in row:
                     rec["standing_moved_share"] = row["standing_moved_share"]

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from thomas_env.errors import ConfigError
+from thomas_env.evaluation.seeds import t_interval
 
 CONDITIONS = ("none", "predictions", "ground_truth")
 #: the action bounds of a car, not of the log replay: the env's defaults (curvature up to
@@ -145,13 +146,6 @@ def evaluate_policy(model, env, episodes: int) -> dict:
             "return": float(np.mean(rets)), "episodes": episodes}
 
 
-def _interval(values) -> dict:
-    """Mean and 95 % t interval over runs (:func:`thomas_env.evaluation.seeds.t_interval`)."""
-    from thomas_env.evaluation.seeds import t_interval
-
-    return t_interval(values)
-
-
 def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
     """Train and evaluate every (condition, seed); returns per-run figures and the summary."""
     import torch
@@ -186,7 +180,7 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
     summary = {}
     for condition in cfg.conditions:
         rs = [r for r in runs if r["condition"] == condition]
-        summary[condition] = {m: _interval([r[m] for r in rs])
+        summary[condition] = {m: t_interval([r[m] for r in rs])
                               for m in ("collision_rate", "progress", "return")}
     return {"config": asdict(cfg), "train_cases": len(train), "eval_cases": len(val),
             "runs": runs, "summary": summary,
