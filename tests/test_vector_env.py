@@ -148,6 +148,20 @@ def test_slot_layout_matches_the_slot_envs(scenes):
             assert np.array_equal(rew[i], [r[a] for a in e.possible_agents])
 
 
+def test_slot_layout_builds_one_env_per_slot_env(scenes, monkeypatch):
+    built = []
+    init = SlotParallelEnv.__init__
+
+    def counting(self, *args, **kwargs):
+        built.append(self)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(SlotParallelEnv, "__init__", counting)
+    v = vector_env(3, scenes=scenes, predictor="kinematic-ctra-v0", layout="slots")
+    assert len(built) == 3 and v.envs == built  # the env that sized the slots is the first
+    assert all(e.par_env.predictor is v.predictor for e in v.envs)
+
+
 def test_bad_input(scenes):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ConfigError, match="num_envs"):

@@ -59,8 +59,10 @@ class _Batched:
     """The shared machinery: N sub-envs (each with a ``par_env``), reset/step in phases with
     one batched predictor call between them."""
 
-    def _make_envs(self, cls, num_envs, scenes, predictor, **kw):
-        first = cls(scenes, predictor, **kw)
+    def _make_envs(self, cls, num_envs, scenes, predictor, *, first=None, **kw):
+        """``num_envs`` envs of ``cls`` sharing one predictor, the scenes and their statics;
+        ``first``: an env of ``cls`` already built with these arguments, used as the first."""
+        first = cls(scenes, predictor, **kw) if first is None else first
         shared = first.par_env.predictor  # one predictor object for every env
         # the scenes are read once: every env gets the first one's, and their statics
         self.envs = [first] + [cls(first.par_env.scenes, shared, **kw)
@@ -193,7 +195,8 @@ class ThomasSlotVectorEnv(_Batched):
         first = SlotParallelEnv(scenes, predictor, num_slots=num_slots, flatten=True, **cfg)
         num_slots = first.num_slots
         self._make_envs(SlotParallelEnv, self.num_envs, first.par_env.scenes,
-                        first.par_env.predictor, num_slots=num_slots, flatten=True, **cfg)
+                        first.par_env.predictor, first=first, num_slots=num_slots,
+                        flatten=True, **cfg)
         self.num_slots = num_slots
         self.slots = list(self.envs[0].possible_agents)
         space = self.envs[0].observation_space(self.slots[0])
