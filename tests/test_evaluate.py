@@ -469,3 +469,37 @@ def test_former_keyword_arguments_name_where_they_went():
     with pytest.raises(ConfigError, match=r"max_cases -> BenchmarkConfig\(max_cases=...\); "
                                           r"collision -> EvaluationConfig\(metric="):
         run_benchmark(max_cases=3, collision="boxes", scenes=scenes)
+
+
+def test_bundled_weights_are_the_checkpoints_trained_on_the_bundled_data():
+    from thomas_env.commands.evaluate import bundled_weights, note_bundled_weights
+
+    ids = ["thomas-v0", "thomas-realistic-v0", "constant-velocity-v0", "ilvm-v0",
+           "ilvm-realistic-v0", "thomas-collision-aware-v0", "no-such-predictor-v0",
+           CTRAPredictor()]
+    assert bundled_weights(ids) == ["thomas-v0", "ilvm-v0", "thomas-collision-aware-v0"]
+    assert note_bundled_weights(ids, None) is None
+    assert note_bundled_weights(ids, "default") is None
+    assert note_bundled_weights(["thomas-realistic-v0", "kinematic-ctra-v0"], "d/") is None
+    note = note_bundled_weights(ids, "my-download/")
+    assert note.startswith("note: thomas-v0, ilvm-v0, thomas-collision-aware-v0 run weights "
+                           "trained on the bundled generated highway-env scenes only")
+    assert "--data my-download/" in note and "realistic-v0 built-ins" in note
+
+
+def test_evaluate_notes_bundled_weights_on_other_data(fake_data, capsys, tmp_path):
+    import shutil
+
+    from predictors.thomas.predictor import DEFAULT_CHECKPOINT
+
+    base = ["evaluate", "-p", "thomas-v0", "-p", "thomas-realistic-v0", "--max-cases", "1",
+            "--json", "--no-progress"]
+    assert main([*base, "--data", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "note: thomas-v0 runs weights trained on the bundled generated" in err
+    assert "thomas-realistic-v0 run" not in err
+    assert main(base) == 0  # the bundled default data: no note
+    assert "note:" not in capsys.readouterr().err
+    own = shutil.copy(DEFAULT_CHECKPOINT, tmp_path / "mine.pt")
+    assert main([*base, "--data", str(tmp_path), "-c", f"thomas-v0={own}"]) == 0
+    assert "note:" not in capsys.readouterr().err  # a checkpoint of the user's: no note

@@ -110,6 +110,68 @@ def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
     return out
 
 
+#: ``meta["data"]`` of a checkpoint trained on the bundled default data
+BUNDLED_TRAINING_DATA = "bundled"
+
+
+def bundled_weights(ids) -> list[str]:
+    """The registered ids among ``ids`` whose default checkpoint was trained on the bundled
+    generated data (its ``meta["data"]`` is :data:`BUNDLED_TRAINING_DATA`), in order.
+
+    Ids that are not strings (instances, e.g. with a ``--checkpoint`` of their own), unknown
+    ids, predictors without weights and unreadable checkpoints are left out."""
+    from thomas_env.predictor import predictor_spec
+
+    out = []
+    for pid in ids:
+        if not isinstance(pid, str):
+            continue
+        try:
+            ckpt = predictor_spec(pid).checkpoint
+        except ThomasEnvError:
+            continue
+        if ckpt is None:
+            continue
+        path = Path(ckpt)
+        if not path.is_absolute():
+            import predictors
+
+            path = Path(predictors.__file__).resolve().parent.parent / path
+        if _checkpoint_data(str(path)) == BUNDLED_TRAINING_DATA:
+            out.append(pid)
+    return out
+
+
+def _checkpoint_data(path: str) -> str | None:
+    """``meta["data"]`` of the checkpoint ``path`` (None when absent or unreadable)."""
+    try:
+        import torch
+
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001  (a note only: an unreadable file fails later, clearly)
+        return None
+    meta = ck.get("meta") if isinstance(ck, dict) else None
+    data = meta.get("data") if isinstance(meta, dict) else None
+    return data if isinstance(data, str) else None
+
+
+def note_bundled_weights(ids, data: str | None) -> str | None:
+    """The stderr note of ``evaluate`` / ``benchmark`` on data other than the bundled default:
+    which of ``ids`` run weights trained on the bundled generated scenes only, and what to use
+    on real traffic instead (None: no such id, or the data is the bundled default)."""
+    if data in (None, "", "default"):
+        return None
+    names = bundled_weights(ids)
+    if not names:
+        return None
+    shown = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+    return (f"note: {shown} run{'s' if len(names) == 1 else ''} weights trained on the bundled "
+            "generated highway-env scenes only; on real traffic they do not hold up "
+            "(docs/models.md, 'Real traffic: which weights'). The *-realistic-v0 built-ins are trained on the realistic "
+            "generated set; for real numbers train on your data: thomas-env train -p ID "
+            f"--data {data} (docs/training.md).")
+
+
 def check_out_dir(out: Path | None, option: str = "--out") -> None:
     """Fail before any work when ``out`` cannot take the results: an existing file, or a folder
     that cannot be created or written into. Creates the folder."""
@@ -312,6 +374,9 @@ def register(app: typer.Typer) -> None:
                          device=dev, precision=prec, progress=progress, out_dir=out,
                          resume=resume, force=force)
         preds = with_checkpoints(list(predictor), list(checkpoint))
+        note = note_bundled_weights(preds, data)
+        if note:
+            _err(note)
         if shuffle_modes:
             from thomas_env.evaluation.diagnostics import ShuffledModes
             from thomas_env.predictor import make_predictor
@@ -395,6 +460,12 @@ def register(app: typer.Typer) -> None:
         run = RunOptions(workers=workers, backend=backend, address=address, threads=threads,
                          device=dev, precision=prec, progress=progress, out_dir=out,
                          resume=resume, force=force)
+        if data not in (None, "", "default"):
+            from thomas_env.predictor import BUILTINS
+
+            note = note_bundled_weights(list(BUILTINS), data)
+            if note:
+                _err(note)
         report = run_benchmark(config, run, plotter=write_benchmark_plots)
         if json_out:
             typer.echo(json.dumps(report, allow_nan=False, default=str))
