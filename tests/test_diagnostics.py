@@ -199,6 +199,13 @@ def test_error_bands_put_every_scored_agent_in_one_band_with_its_error():
     # the real windows hold standing agents and agents off the cropped AV2 map
     assert exact["speed"][0]["agents"] > 20 and exact["lane_distance"][-1]["agents"] > 0
     assert exact["speed"][-1]["high"] is None
+    # progress bands: the agents at 1 m/s or faster, by logged distance over distance at speed
+    for r in (exact, off):
+        assert sum(b["agents"] for b in r["progress"]) == sum(
+            b["agents"] for b in r["speed"][1:]) - _slow_movers(scenes)
+    assert [b["low"] for b in exact["progress"]] == [0.0, 0.8, 1.2]
+    assert exact["progress"][0]["agents"] > 10  # the real windows' cars brake for a queue
+    assert off["progress"][0]["minFDE"] == pytest.approx(2.0)
     # predictions given are used instead of predicting again
     p = _Oracle(scenes, 1.0)
     preds = [p.predict(Snapshot.from_scene(s)) for s in scenes]
@@ -207,12 +214,47 @@ def test_error_bands_put_every_scored_agent_in_one_band_with_its_error():
         error_bands(None, scenes, predictions=preds[:2])
 
 
+def _slow_movers(scenes) -> int:
+    """Banded agents at 0.5 to 1 m/s (in a speed band above the first, in no progress band)."""
+    n = 0
+    for sc in scenes:
+        snap = Snapshot.from_scene(sc)
+        h, t_end = snap.history, snap.step + snap.future_steps
+        ok = np.asarray(snap.tracks_to_predict, bool) & h.valid[:, -1] & sc.trajectory.valid[
+            :, t_end]
+        v = np.hypot(h.vx[:, -1], h.vy[:, -1])
+        n += int((ok & (v >= 0.5) & (v < 1.0)).sum())
+    return n
+
+
+def test_progress_is_logged_distance_over_distance_at_current_speed():
+    from thomas_env.evaluation.diagnostics import error_bands
+
+    scene = synthetic_scene(num_agents=3, num_steps=60, seed=0, late_entry=False)
+    snap = Snapshot.from_scene(scene)
+    b = error_bands(_Oracle([scene]), [scene])
+    h, t_end = snap.history, snap.step + snap.future_steps
+    tr = scene.trajectory
+    want = []
+    for a in np.flatnonzero(np.asarray(snap.tracks_to_predict, bool) & h.valid[:, -1]):
+        v = np.hypot(h.vx[a, -1], h.vy[a, -1])
+        if v >= 1.0:
+            d = np.hypot(tr.x[a, t_end] - h.x[a, -1], tr.y[a, t_end] - h.y[a, -1])
+            want.append(d / (v * snap.future_steps * scene.dt))
+    want = np.asarray(want)
+    got = [bd["agents"] for bd in b["progress"]]
+    assert got == [int((want < 0.8).sum()), int(((want >= 0.8) & (want < 1.2)).sum()),
+                   int((want >= 1.2).sum())]
+    assert sum(got) > 0
+
+
 def test_real_check_and_evaluate_report_bands(capsys):
     from thomas_env.evaluation.benchmark import run_real_check
 
     rep = run_real_check(["kinematic-ctra-v0"])
     b = rep["results"][0]["bands"]
     assert b["agents"] > 50 and len(b["speed"]) == 4 and len(b["lane_distance"]) == 4
+    assert len(b["progress"]) == 3
     assert main(["evaluate", "-p", "constant-velocity-v0", "--max-cases", "4", "--bands",
                  "--json", "--no-progress"]) == 0
     got = json.loads(capsys.readouterr().out)

@@ -241,7 +241,7 @@ def _run_and_report(predictors: list, scenes: list, config, run, *, json_out: bo
 
 def bands_table(bands: dict):
     """A rich table of :func:`thomas_env.evaluation.diagnostics.error_bands` results, one row
-    per predictor: agents and minFDE [m] in each speed and lane-distance band."""
+    per predictor: agents and minFDE [m] in each speed, lane-distance and progress band."""
     from rich.table import Table
 
     first = next(iter(bands.values()))
@@ -250,15 +250,18 @@ def bands_table(bands: dict):
         hi = "inf" if b["high"] is None else f"{b['high']:g}"
         return f"{b['low']:g}-{hi} {unit}"
 
-    t = Table(title="minFDE \\[m] by speed and by distance from the lane graph (agents)")
+    t = Table(title="minFDE \\[m] by speed, by distance from the lane graph and by logged "
+                    "progress (agents)")
     t.add_column("predictor")
     for b in first["speed"]:
         t.add_column(label(b, "m/s"), justify="right")
     for b in first["lane_distance"]:
         t.add_column(label(b, "m off lanes"), justify="right")
+    for b in first["progress"]:
+        t.add_column(label(b, "progress"), justify="right")
     for name, r in bands.items():
         cells = [f"{b['minFDE']:.2f} ({b['agents']})" if b["minFDE"] is not None else "-"
-                 for b in (*r["speed"], *r["lane_distance"])]
+                 for b in (*r["speed"], *r["lane_distance"], *r["progress"])]
         t.add_row(name, *cells)
     return t
 

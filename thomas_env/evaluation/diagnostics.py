@@ -119,6 +119,11 @@ def standing_motion(predictor: Predictor | None, scenes: Sequence, *,
 SPEED_BANDS = (0.0, 0.5, 3.0, 8.0, float("inf"))
 #: [m] bands of the distance from an agent's current position to the nearest lane centerline
 LANE_BANDS = (0.0, 2.0, 5.0, 15.0, float("inf"))
+#: bands of an agent's logged progress: the distance it covers by the horizon over the distance
+#: at its current speed (below 0.8: it brakes; 0.8 to 1.2: steady; above 1.2: it speeds up)
+PROGRESS_BANDS = (0.0, 0.8, 1.2, float("inf"))
+#: [m/s] agents slower than this at the current step are left out of the progress bands
+PROGRESS_MIN_SPEED = 1.0
 
 
 def lane_distance(lanes, xy: np.ndarray) -> np.ndarray:
@@ -141,33 +146,39 @@ def lane_distance(lanes, xy: np.ndarray) -> np.ndarray:
 
 def error_bands(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
                 speed_bands: Sequence[float] = SPEED_BANDS,
-                lane_bands: Sequence[float] = LANE_BANDS, history_steps: int | None = None,
-                future_steps: int | None = None, batch_size: int = 64,
-                predictions: Sequence | None = None) -> dict:
+                lane_bands: Sequence[float] = LANE_BANDS,
+                progress_bands: Sequence[float] = PROGRESS_BANDS,
+                history_steps: int | None = None, future_steps: int | None = None,
+                batch_size: int = 64, predictions: Sequence | None = None) -> dict:
     """Each scored agent's marginal minFDE over the ``k`` most probable scene modes, grouped
-    by its speed at the current step and by its distance from the lane graph: where a
-    predictor loses (standing, slow or fast agents; agents on the lanes or off the map).
+    by its speed at the current step, by its distance from the lane graph and by what it did
+    next: where a predictor loses (standing, slow or fast agents; agents on the lanes or off
+    the map; agents that brake, keep their speed or speed up).
 
     An agent counts when it is scored, valid at the current step and logged at the last
-    predicted step. Bands are half-open ``[low, high)``.
+    predicted step. Its progress is the straight-line distance it covers from the current
+    step to the horizon in the log, over its current speed times the horizon [s]; only agents
+    at :data:`PROGRESS_MIN_SPEED` or faster get one (the progress bands hold those). Bands are
+    half-open ``[low, high)``.
 
     Args:
         predictor: any predictor.
         scenes: scenes whose current step is the last history step, with the logged future.
         k: modes taken, most probable first.
-        speed_bands: band edges [m/s]; lane_bands: band edges [m].
+        speed_bands: band edges [m/s]; lane_bands: band edges [m]; progress_bands: band
+            edges (ratios).
         history_steps, future_steps: snapshot lengths (default: the snapshot's defaults).
         batch_size: snapshots per ``predict_batch``.
         predictions: as for :func:`standing_motion`.
 
     Returns:
         ``{"agents": n, "minFDE": mean [m], "speed": [{"low", "high", "agents", "minFDE"}],
-        "lane_distance": [...]}`` (minFDE None for an empty band, high None for the
-        unbounded last band).
+        "lane_distance": [...], "progress": [...]}`` (minFDE None for an empty band, high
+        None for the unbounded last band).
     """
     snaps, preds = _predicted(predictor, scenes, history_steps, future_steps, batch_size,
                               predictions)
-    rows: list[tuple[float, float, float]] = []  # (speed, lane distance, minFDE)
+    rows: list[tuple[float, float, float, float]] = []  # (speed, lane dist., minFDE, progress)
     for sc, snap, pred in zip(scenes, snaps, preds, strict=True):
         tr = np.asarray(pred.trajectories)
         order = np.argsort(-np.asarray(pred.probabilities), kind="stable")[:k]
@@ -183,24 +194,28 @@ def error_bands(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
             continue
         here = np.stack([h.x[agents, -1], h.y[agents, -1]], -1)
         lane_d = lane_distance(snap.lanes, here)
+        seconds = horizon * float(sc.dt)
         for j, a in enumerate(agents):
             end = tr[order, a, -1]  # (k, 2)
             fde = np.hypot(end[:, 0] - log.x[a, t_end], end[:, 1] - log.y[a, t_end]).min()
             speed = float(np.hypot(h.vx[a, -1], h.vy[a, -1]))
-            rows.append((speed, float(lane_d[j]), float(fde)))
-    r = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+            moved = float(np.hypot(log.x[a, t_end] - here[j, 0], log.y[a, t_end] - here[j, 1]))
+            progress = moved / (speed * seconds) if speed >= PROGRESS_MIN_SPEED else np.nan
+            rows.append((speed, float(lane_d[j]), float(fde), progress))
+    r = np.asarray(rows, dtype=np.float64).reshape(-1, 4)
 
     def bands(col: int, edges: Sequence[float]) -> list[dict]:
         out = []
         for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-            sel = (r[:, col] >= lo) & (r[:, col] < hi)
+            sel = (r[:, col] >= lo) & (r[:, col] < hi)  # NaN (no progress) is in no band
             out.append({"low": float(lo), "high": float(hi) if np.isfinite(hi) else None,
                         "agents": int(sel.sum()),
                         "minFDE": float(r[sel, 2].mean()) if sel.any() else None})
         return out
 
     return {"agents": int(r.shape[0]), "minFDE": float(r[:, 2].mean()) if r.size else None,
-            "speed": bands(0, speed_bands), "lane_distance": bands(1, lane_bands)}
+            "speed": bands(0, speed_bands), "lane_distance": bands(1, lane_bands),
+            "progress": bands(3, progress_bands)}
 
 
 def _predicted(predictor, scenes: Sequence, history_steps: int | None,
