@@ -112,6 +112,11 @@ class Realism:
         stop_probability: share of vehicles that stop at a stop line (the end of a
             ``ScenarioConfig.stop_lanes`` lane) before going on.
         stop_dwell: how long they stand there [s].
+        signal_probability: share of the episodes whose signalised approaches
+            (``ScenarioConfig.signal_groups``) run fixed-time traffic signals instead of the
+            stop lines (0: never, the documented realistic data set).
+        signal_cycle: the signals' cycle length [s], drawn per episode.
+        signal_clearance: amber plus all-red at the end of each green [s].
         parked_occupancy: share of roadside parking slots (along
             ``ScenarioConfig.parking_lanes``) that hold a parked car.
         pedestrian_rate, cyclist_rate: arrivals per crossing [1/s] over the episode.
@@ -136,6 +141,9 @@ class Realism:
     large_width: tuple[float, float] = (2.1, 2.5)  # [m]
     stop_probability: float = 0.35
     stop_dwell: tuple[float, float] = (0.5, 3.0)  # [s]
+    signal_probability: float = 0.0
+    signal_cycle: tuple[float, float] = (40.0, 80.0)  # [s]
+    signal_clearance: float = 4.0  # [s]
     parked_occupancy: float = 0.2
     pedestrian_rate: float = 0.03  # [1/s] per crossing
     cyclist_rate: float = 0.01  # [1/s] per crossing
@@ -150,12 +158,13 @@ class Realism:
     def __post_init__(self) -> None:
         for name in ("time_gap", "min_gap", "comfort_acc", "comfort_dec", "speed_factor",
                      "politeness", "large_length", "large_width", "stop_dwell",
-                     "pedestrian_speed", "cyclist_speed"):
+                     "pedestrian_speed", "cyclist_speed", "signal_cycle"):
             lo, hi = getattr(self, name)
             if not 0.0 <= lo <= hi:
                 raise ConfigError(f"Realism.{name} must be a range 0 <= low <= high, got "
                                   f"{(lo, hi)}")
-        for name in ("large_fraction", "stop_probability", "parked_occupancy"):
+        for name in ("large_fraction", "stop_probability", "parked_occupancy",
+                     "signal_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"Realism.{name} must be in [0, 1], got {getattr(self, name)}")
         for name in ("pedestrian_rate", "cyclist_rate", "position_noise", "heading_noise",
@@ -167,6 +176,10 @@ class Realism:
                               f"{self.noise_correlation}")
         if self.max_agents < 2:
             raise ConfigError(f"Realism.max_agents must be >= 2, got {self.max_agents}")
+        if not 0.0 <= self.signal_clearance < 0.5 * self.signal_cycle[0]:
+            raise ConfigError("Realism.signal_clearance must be in [0, half the shortest "
+                              f"cycle), got {self.signal_clearance} with cycles "
+                              f"{self.signal_cycle}")
 
 
 @dataclass(frozen=True)
@@ -262,6 +275,9 @@ class ScenarioConfig:
         crossings: realistic traffic only: crosswalks (:class:`Crossing`).
         stop_lanes: realistic traffic only: lanes at whose end some vehicles stop for a
             while (``Realism.stop_probability``).
+        signal_groups: realistic traffic only: ``(lane index, phase)`` of the approaches
+            that traffic signals can control (``Realism.signal_probability``), a stop line at
+            each lane's end; phase 0 has the first green of the cycle, phase 1 the second.
     """
 
     scenario_id: str
@@ -289,6 +305,7 @@ class ScenarioConfig:
     parking_lanes: tuple = ()
     crossings: tuple[Crossing, ...] = ()
     stop_lanes: tuple = ()
+    signal_groups: tuple = ()
 
     def __post_init__(self) -> None:
         if self.simulation_frequency < 10 or self.simulation_frequency % 10:
@@ -337,6 +354,8 @@ _INTERSECTION = ScenarioConfig(
     crossings=tuple(Crossing((f"o{k}", f"ir{k}", 0), (f"il{k}", f"o{k}", 0), 94.0)
                     for k in range(4)),
     stop_lanes=tuple((f"o{k}", f"ir{k}", 0) for k in range(4)),
+    # opposite legs (0 and 2, 1 and 3) share a phase
+    signal_groups=tuple(((f"o{k}", f"ir{k}", 0), k % 2) for k in range(4)),
 )
 
 #: scenario id -> config.

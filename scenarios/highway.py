@@ -52,6 +52,7 @@ from scenarios.traffic import (
     RealisticDriver,
     add_tracker_noise,
     crossing_users,
+    episode_signals,
     parked_cars,
     personalise,
 )
@@ -437,6 +438,7 @@ def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport,
     describes."""
     u = _reset(env, cfg, seed, realism)
     road = u.road
+    signals = road.signals = episode_signals(cfg, realism, seed)
     substeps = cfg.simulation_frequency // 10
     dt = 1.0 / cfg.simulation_frequency
     max_frames = int(round(cfg.episode_s / FRAME_DT)) + 1
@@ -468,6 +470,8 @@ def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport,
         for _ in range(substeps):
             road.act()
             road.step(dt)
+            if signals is not None:
+                signals.time += dt
         keep = []
         for v in road.vehicles:
             if v.crashed:

@@ -11,6 +11,12 @@ What the bundled default scenes lack and real intersection and roundabout record
 * **Stop and go**: a share of the vehicles reaching a stop line (the end of a
   ``ScenarioConfig.stop_lanes`` lane) stop there for a while before going on, as IDM drivers
   behind a standing obstacle; queues form behind them.
+* **Traffic signals** (off unless ``Realism.signal_probability`` > 0): in a share of the
+  episodes the signalised approaches (``ScenarioConfig.signal_groups``) run a fixed-time
+  two-phase signal (:class:`Signals`) instead of their stop lines: on red a driver brakes for
+  the stop line as for a stop sign and waits for the green (unless it cannot stop braking at
+  most :data:`STOP_MAX_DECEL`: then it goes on, as through an amber), so platoons brake into
+  queues and queues discharge.
 * **Parked cars** line the legs (``ScenarioConfig.parking_lanes``), beside the lane's right
   edge, off every lane; they never move (:func:`parked_cars`).
 * **Pedestrians and cyclists** walk along the sidewalks to a crosswalk
@@ -55,6 +61,55 @@ STOP_MARGIN = 1.0
 STOP_MAX_DECEL = 3.0
 
 
+#: seed stream of the signals' draws (apart from highway-env's generator, so an episode
+#: without signals draws exactly what it drew before signals existed)
+SIGNAL_STREAM = 0x516
+
+
+@dataclass
+class Signals:
+    """Fixed-time two-phase traffic signals of one episode.
+
+    Phase 0 is green from ``0`` to ``cycle / 2 - clearance`` of each cycle, phase 1 from
+    ``cycle / 2`` to ``cycle - clearance``; ``offset`` shifts the cycle [s]. ``time`` is the
+    episode's simulated time [s], advanced by the rollout.
+
+    Attributes:
+        groups: lane index -> phase of each signalised approach.
+        cycle, clearance, offset: [s].
+        time: [s].
+    """
+
+    groups: dict
+    cycle: float
+    clearance: float
+    offset: float
+    time: float = 0.0
+
+    def red(self, lane_index) -> bool:
+        """Whether the approach ``lane_index`` has no green now (False off the signals)."""
+        phase = self.groups.get(lane_index)
+        if phase is None:
+            return False
+        pos = (self.time + self.offset) % self.cycle - 0.5 * self.cycle * phase
+        return not 0.0 <= pos < 0.5 * self.cycle - self.clearance
+
+
+def episode_signals(cfg: ScenarioConfig, r: Realism | None, seed: int) -> Signals | None:
+    """The signals of the episode with generator seed ``seed``, or None (no realism, no
+    signalised approaches, or not drawn for this episode). Draws from its own stream."""
+    if r is None or not cfg.signal_groups or r.signal_probability <= 0.0:
+        return None
+    rng = np.random.default_rng([int(seed), SIGNAL_STREAM])
+    on = bool(rng.uniform() < r.signal_probability)
+    cycle = float(rng.uniform(*r.signal_cycle))
+    offset = float(rng.uniform(0.0, cycle))
+    if not on:
+        return None
+    return Signals({tuple(li): int(g) for li, g in cfg.signal_groups}, cycle,
+                   float(r.signal_clearance), offset)
+
+
 class RealisticDriver(Driver):
     """A :class:`~scenarios.drivers.Driver` with its own size, stop-line behaviour and
     length-aware IDM gaps (see the module docstring).
@@ -88,8 +143,30 @@ class RealisticDriver(Driver):
         s = self.lane.local_coordinates(self.position)[0]
         return float(self.lane.length - s - 0.5 * self.LENGTH)
 
+    def _plan_signal(self, signals: Signals) -> None:
+        """At a signalised approach: hold at the stop line while it is red (if it can stop
+        braking at most :data:`STOP_MAX_DECEL`, decided once per red), go when it is green."""
+        li = self.lane_index
+        if self._stop_lane is not None and li != self._stop_lane:
+            self._stop_left, self._stop_lane = 0.0, None  # passed it
+        if not signals.red(li):
+            if self._stop_lane == li:
+                self._stop_left, self._stop_lane = 0.0, None  # green: go
+            self._stop_seen.discard(li)
+            return
+        if self._stop_lane == li or li in self._stop_seen:
+            return  # holding, or decided to go through this red
+        self._stop_seen.add(li)
+        gap = self._stop_gap() - STOP_MARGIN
+        if gap > 0.0 and self.speed ** 2 / (2.0 * gap) <= STOP_MAX_DECEL:
+            self._stop_left, self._stop_lane = math.inf, li
+
     def _plan_stop(self) -> None:
         li = self.lane_index
+        signals = getattr(self.road, "signals", None)
+        if signals is not None and li in signals.groups:
+            self._plan_signal(signals)
+            return
         if li not in self.stop_lanes or li in self._stop_seen:
             if self._stop_lane is not None and li != self._stop_lane:
                 self._stop_left, self._stop_lane = 0.0, None  # passed it (pushed on)

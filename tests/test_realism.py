@@ -198,3 +198,128 @@ def test_realistic_set_files_equal_single_file_runs(tmp_path):
         assert (tmp_path / "set" / rel).read_bytes() == (tmp_path / "one" / rel).read_bytes()
     with pytest.raises(ConfigError, match="not bundled"):
         generate_default(None, specs=(spec,), realistic=True)
+
+
+# ------------------------------------------------------------------ traffic signals
+
+
+def test_signal_phases_alternate_with_clearance():
+    lane_a, lane_b, other = ("o0", "ir0", 0), ("o1", "ir1", 0), ("il0", "o0", 0)
+    s = traffic.Signals({lane_a: 0, lane_b: 1}, cycle=40.0, clearance=4.0, offset=0.0)
+    def red(t, lane):
+        s.time = t
+        return s.red(lane)
+    # phase 0: green 0..16 s, then amber/all-red to 20 s; phase 1: green 20..36 s
+    assert [red(t, lane_a) for t in (0.0, 15.9, 16.0, 19.9, 20.0, 39.9, 40.0)] == [
+        False, False, True, True, True, True, False]
+    assert [red(t, lane_b) for t in (0.0, 19.9, 20.0, 35.9, 36.0, 40.0)] == [
+        True, True, False, False, True, True]
+    assert not any(red(t, other) for t in np.arange(0.0, 80.0, 0.5))  # not signalised
+    # never green on both phases at once, and each is green 40 % of the cycle
+    ts = np.arange(0.0, 400.0, 0.1)
+    ga = np.array([not red(t, lane_a) for t in ts])
+    gb = np.array([not red(t, lane_b) for t in ts])
+    assert not (ga & gb).any() and abs(ga.mean() - 0.4) < 0.01 and abs(gb.mean() - 0.4) < 0.01
+    s2 = traffic.Signals({lane_a: 0}, cycle=40.0, clearance=4.0, offset=10.0)
+    s2.time = 6.0  # 16 s into the cycle: amber
+    assert s2.red(lane_a)
+
+
+def test_episode_signals_are_drawn_apart_and_off_by_default():
+    cfg = get_scenario("intersection-v0")
+    assert Realism().signal_probability == 0.0
+    assert traffic.episode_signals(cfg, Realism(), 7) is None
+    assert traffic.episode_signals(cfg, None, 7) is None
+    assert traffic.episode_signals(get_scenario("roundabout-v0"),
+                                   Realism(signal_probability=1.0), 7) is None  # no signals
+    on = Realism(signal_probability=1.0)
+    a, b = traffic.episode_signals(cfg, on, 7), traffic.episode_signals(cfg, on, 7)
+    assert a == b and 40.0 <= a.cycle <= 80.0 and 0.0 <= a.offset < a.cycle
+    assert set(a.groups.values()) == {0, 1} and len(a.groups) == 4
+    half = [traffic.episode_signals(cfg, Realism(signal_probability=0.5), s) is not None
+            for s in range(200)]
+    assert 70 < sum(half) < 130
+    with pytest.raises(ConfigError, match="Realism.signal_probability"):
+        Realism(signal_probability=1.5)
+    with pytest.raises(ConfigError, match="Realism.signal_clearance"):
+        Realism(signal_cycle=(6.0, 10.0), signal_clearance=4.0)
+
+
+def test_signals_hold_vehicles_at_red_and_release_them_at_green():
+    """With signals in every episode, vehicles stand at the stop lines of the approaches on
+    red, none stands there through its own green, and they move off after it starts."""
+    r = dataclasses.replace(QUIET, signal_probability=1.0, parked_occupancy=0.0,
+                            pedestrian_rate=0.0, cyclist_rate=0.0)
+    cfg = get_scenario("intersection-v0")
+    env = hw.make_env(cfg)
+    export = hw.scenario_lanes(cfg, env)
+    seed = hw.episode_seed(5, 0)
+    sig = traffic.episode_signals(cfg, r, seed)
+    ro = hw.rollout(env, cfg, seed, export, r)
+    env.close()
+    speed = np.hypot(ro.vx, ro.vy)
+    # the first vehicle of a queue: its centre 1 m + half its length before the stop line
+    r_c = np.hypot(ro.x, ro.y)
+    at_line = (r_c > np.hypot(2.0, 11.0)) & (r_c < 18.0) & ro.valid
+    stopped = (speed < 0.2) & at_line
+    assert stopped.sum() >= 20
+    frames = np.arange(ro.x.shape[1])
+    # the approach of a stopped vehicle: the leg its position lies on (4 legs 90 degrees apart)
+    ang = np.degrees(np.arctan2(ro.y, ro.x))
+    held_on_green = 0
+    for a, f in zip(*np.nonzero(stopped), strict=True):
+        lane = next(li for li in sig.groups
+                    if _on_leg(li, ang[a, f]))
+        sig.time = frames[f] * 0.1
+        held_on_green += not sig.red(lane) and _green_for(sig, lane, frames[f] * 0.1) > 3.0
+    assert held_on_green == 0
+
+
+def _green_for(sig, lane, t: float) -> float:
+    """How long the approach ``lane`` has been green at time ``t`` [s] (0 on red)."""
+    back = 0.0
+    while back < sig.cycle:
+        sig.time = t - back
+        if sig.red(lane):
+            return back
+        back += 0.1
+    return back
+
+
+def _on_leg(lane, angle_deg: float) -> bool:
+    """Whether a point at ``angle_deg`` around the centre lies on the inbound side of leg
+    ``lane`` of highway-env's intersection (o0 south, o1 west, o2 north, o3 east, y up)."""
+    k = int(lane[0][1])
+    centre = {0: -90.0, 1: 180.0, 2: 90.0, 3: 0.0}[k]
+    d = (angle_deg - centre + 180.0) % 360.0 - 180.0
+    return abs(d) < 45.0
+
+
+def test_generate_signals_option(tmp_path, capsys):
+    from thomas_env.cli import main
+
+    assert main(["generate", "--scenario", "intersection-v0", "--cases", "2", "--seed", "4",
+                 "--signals", "0.5", "--out", str(tmp_path)]) == 2
+    assert "--realistic" in capsys.readouterr().err
+    assert main(["generate", "--scenario", "intersection-v0", "--cases", "2", "--seed", "4",
+                 "--realistic", "--signals", "1.5", "--out", str(tmp_path)]) == 2
+    assert "signals" in capsys.readouterr().err
+    assert main(["generate", "--scenario", "intersection-v0", "--cases", "2", "--seed", "4",
+                 "--realistic", "--signals", "1", "--out", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["cases"] == 2
+
+
+def test_an_episode_without_signals_is_the_episode_of_the_set_without_them():
+    """Signals draw from their own stream: an episode they skip is bit for bit the one of
+    the documented set (whose realistic data is unchanged by the option)."""
+    cfg = get_scenario("intersection-v0")
+    half = dataclasses.replace(QUIET, signal_probability=0.5)
+    seed = next(hw.episode_seed(9, e) for e in range(50)
+                if traffic.episode_signals(cfg, half, hw.episode_seed(9, e)) is None)
+    env = hw.make_env(cfg)
+    export = hw.scenario_lanes(cfg, env)
+    a = hw.rollout(env, cfg, seed, export, half)
+    b = hw.rollout(env, cfg, seed, export, QUIET)
+    env.close()
+    for f in ("x", "y", "yaw", "vx", "vy", "valid"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f

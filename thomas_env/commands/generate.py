@@ -14,6 +14,8 @@
 * ``--scenario NAME --map N`` generates on the scenario type's randomised map ``N``
   (``DIR/maps/NAME-mapN.osm``, ``DIR/<split>/NAME-mapN_<split>.csv``), with or without
   ``--realistic``.
+* ``--realistic --signals P``: in a share ``P`` of the episodes the intersection approaches
+  run fixed-time traffic signals instead of stop lines (``Realism.signal_probability``).
 * ``thomas-env generate --list`` lists the scenario ids.
 
 Progress goes to stderr; ``--json`` prints one JSON object on stdout: ``files`` (path, kind,
@@ -71,6 +73,11 @@ def register(app: typer.Typer) -> None:
             0, "--map",
             help="With --scenario: generate on the scenario type's randomised map N >= 1 "
                  "(docs/data.md, 'Randomised maps'); 0: the scenario's own map."),
+        signals: float = typer.Option(
+            0.0, "--signals", metavar="P",
+            help="With --realistic: share of the episodes whose intersection approaches run "
+                 "fixed-time traffic signals instead of stop lines (docs/data.md, 'Traffic "
+                 "signals'); 0, the default, gives the documented realistic data set."),
         list_only: bool = typer.Option(False, "--list", help="List the scenario ids."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -89,6 +96,8 @@ def register(app: typer.Typer) -> None:
         from scenarios import files as sf
 
         t0 = time.perf_counter()
+        if signals and not realistic:
+            raise ConfigError("--signals is part of the realistic traffic: add --realistic")
         if variant and scenario is None:
             raise ConfigError("--map N picks a randomised map of one scenario type: give "
                               "--scenario")
@@ -102,7 +111,7 @@ def register(app: typer.Typer) -> None:
             _stderr(f"generating the realistic data set in {out}")
             show = _Progress()
             files = sf.generate_default(
-                out, realistic=True,
+                out, realistic=True, signals=signals,
                 progress=lambda spec, done, total: show(spec.relpath, done, total))
         elif default:
             if scenario is not None:
@@ -124,7 +133,7 @@ def register(app: typer.Typer) -> None:
             files = sf.generate_files(
                 scenario, cases, seed, out, split=split, compress=gzip_out,
                 progress=lambda done, total: show(name, done, total), realistic=realistic,
-                variant=variant)
+                variant=variant, signals=signals)
         seconds = time.perf_counter() - t0
         summary = {
             "files": files,
