@@ -65,6 +65,10 @@ SHIPPED = {
                                        "heatmap-learned-joint-v0.pt",
     "thomas-conditional-v0": REPO / "predictors/thomas/checkpoints/thomas-conditional-v0.pt",
     "thomas-realistic-v0": REPO / "predictors/thomas/checkpoints/thomas-realistic-v0.pt",
+    "ilvm-realistic-v0": REPO / "predictors/ilvm/checkpoints/ilvm-realistic-v0.pt",
+    "scene-transformer-realistic-v0": REPO / "predictors/scene_transformer/checkpoints/"
+                                             "scene-transformer-realistic-v0.pt",
+    "thomas-realistic-v1": REPO / "predictors/thomas/checkpoints/thomas-realistic-v1.pt",
 }
 CONFIG_CLS = {
     "thomas-v0": ThomasConfig,
@@ -76,6 +80,9 @@ CONFIG_CLS = {
     "heatmap-learned-joint-v0": LearnedSamplingConfig,
     "thomas-conditional-v0": ConditionalThomasConfig,
     "thomas-realistic-v0": ThomasConfig,
+    "ilvm-realistic-v0": ILVMConfig,
+    "scene-transformer-realistic-v0": SceneTransformerConfig,
+    "thomas-realistic-v1": ThomasConfig,
 }
 
 

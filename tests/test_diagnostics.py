@@ -10,7 +10,7 @@ import pytest
 from thomas_env.cli import main
 from thomas_env.datatypes import JointPrediction, Snapshot
 from thomas_env.evaluation import RunOptions, evaluate
-from thomas_env.evaluation.diagnostics import ShuffledModes
+from thomas_env.evaluation.diagnostics import ShuffledModes, error_bands
 from thomas_env.predictor import Predictor
 from thomas_env.testing import synthetic_scene
 
@@ -140,10 +140,28 @@ def test_realistic_weights_keep_standing_agents_standing():
 
     scenes = real_check_scenes()
     shipped = standing_motion(make_predictor("thomas-v0"), scenes)
-    realistic = standing_motion(make_predictor("thomas-realistic-v0"), scenes)
-    assert shipped["agents"] == realistic["agents"] > 10
     assert shipped["moved_share"] > 0.9
-    assert realistic["moved_share"] == 0.0 and realistic["mean_m"] < 1.0
+    for pid in ("thomas-realistic-v0", "thomas-realistic-v1"):
+        realistic = standing_motion(make_predictor(pid), scenes)
+        assert shipped["agents"] == realistic["agents"] > 10
+        assert realistic["moved_share"] == 0.0 and realistic["mean_m"] < 1.0, pid
+
+
+def test_map_crop_weights_keep_off_map_agents_on_their_motion():
+    """The real scenario's log map stops short of some of its traffic: thomas-realistic-v0 puts
+    those agents' goals on the far lanes (minFDE 17 m), thomas-realistic-v1, trained with the
+    map crop, stays near their logged motion (about 2 m)."""
+    from thomas_env.data.windows import real_check_scenes
+    from thomas_env.predictor import make_predictor
+
+    scenes = real_check_scenes()
+
+    def off_map(pid: str) -> dict:
+        return error_bands(make_predictor(pid), scenes)["lane_distance"][-1]
+
+    v0, v1 = off_map("thomas-realistic-v0"), off_map("thomas-realistic-v1")
+    assert v0["low"] == 15.0 and v0["agents"] == v1["agents"] >= 3
+    assert v0["minFDE"] > 10.0 and v1["minFDE"] < 5.0
 
 
 # ------------------------------------------------------------------------------------------
@@ -184,7 +202,6 @@ def test_lane_distance_is_the_distance_to_the_nearest_centerline_segment():
 
 def test_error_bands_put_every_scored_agent_in_one_band_with_its_error():
     from thomas_env.data.windows import real_check_scenes
-    from thomas_env.evaluation.diagnostics import error_bands
 
     scenes = real_check_scenes()
     exact = error_bands(_Oracle(scenes), scenes)
@@ -228,7 +245,6 @@ def _slow_movers(scenes) -> int:
 
 
 def test_progress_is_logged_distance_over_distance_at_current_speed():
-    from thomas_env.evaluation.diagnostics import error_bands
 
     scene = synthetic_scene(num_agents=3, num_steps=60, seed=0, late_entry=False)
     snap = Snapshot.from_scene(scene)

@@ -484,7 +484,7 @@ def test_bundled_weights_are_the_checkpoints_trained_on_the_bundled_data():
     note = note_bundled_weights(ids, "my-download/")
     assert note.startswith("note: thomas-v0, ilvm-v0, thomas-collision-aware-v0 run weights "
                            "trained on the bundled generated highway-env scenes only")
-    assert "--data my-download/" in note and "realistic-v0 built-ins" in note
+    assert "--data my-download/" in note and "thomas-realistic-v1 built-ins" in note
 
 
 def test_evaluate_notes_bundled_weights_on_other_data(fake_data, capsys, tmp_path):

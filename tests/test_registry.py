@@ -34,7 +34,7 @@ BUILTIN_IDS = {
     "thomas-collision-aware-v0", "thomas-conditional-v0", "ilvm-v0", "scene-transformer-v0",
     "scalar-marginal-v0", "scalar-joint-v0", "heatmap-learned-marginal-v0",
     "heatmap-learned-joint-v0", "thomas-occupancy-aware-v0", "thomas-realistic-v0",
-    "ilvm-realistic-v0", "scene-transformer-realistic-v0",
+    "ilvm-realistic-v0", "scene-transformer-realistic-v0", "thomas-realistic-v1",
 }
 #: the ids ``thomas-env train`` trained before the registry carried trainers
 TRAINABLE = {
@@ -43,6 +43,7 @@ TRAINABLE = {
     "thomas-realistic-v0": "predictors.thomas.train:train",
     "ilvm-realistic-v0": "predictors.ilvm.train:train",
     "scene-transformer-realistic-v0": "predictors.scene_transformer.train:train",
+    "thomas-realistic-v1": "predictors.thomas.train:train",
     "thomas-conditional-v0": "predictors.thomas.conditional_train:train",
     "ilvm-v0": "predictors.ilvm.train:train",
     "scene-transformer-v0": "predictors.scene_transformer.train:train",

@@ -261,6 +261,11 @@ BUILTINS: dict[str, PredictorSpec] = {s.id: s for s in (
              trainer="predictors.scene_transformer.train:train",
              checkpoint="predictors/scene_transformer/checkpoints/"
                         "scene-transformer-realistic-v0.pt"),
+    _builtin("thomas-realistic-v1", "predictors.thomas.predictor:ThomasRealisticV1Predictor",
+             "not in the paper: thomas-realistic-v0's recipe with the map-crop augmentation "
+             "(training also sees agents off the lane graph; 6 epochs, seed 0)",
+             trainer=_THOMAS_TRAIN,
+             checkpoint="predictors/thomas/checkpoints/thomas-realistic-v1.pt"),
     _builtin("thomas-occupancy-aware-v0",
              "predictors.thomas.predictor:ThomasOccupancyAwarePredictor",
              "not in the paper: thomas-v0 whose sampler picks 2..K avoid the other agents' "

@@ -42,6 +42,8 @@ from thomas_env.predictor import Predictor
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "thomas-v0.pt"
 #: ``thomas-realistic-v0``'s weights: the same model trained on the realistic generated set
 REALISTIC_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "thomas-realistic-v0.pt"
+#: ``thomas-realistic-v1``'s weights: the same recipe with the map-crop augmentation
+REALISTIC_V1_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "thomas-realistic-v1.pt"
 #: endpoint samplers of :class:`ThomasPredictor` (``"mr"``: the paper's)
 SAMPLERS = ("mr", "occupancy")
 
@@ -225,3 +227,14 @@ class ThomasRealisticPredictor(ThomasPredictor):
 
     name = "thomas-realistic-v0"
     default_checkpoint = REALISTIC_CHECKPOINT
+
+
+class ThomasRealisticV1Predictor(ThomasPredictor):
+    """``thomas-realistic-v1``: ``thomas-realistic-v0``'s recipe plus the map-crop augmentation
+    (``--augment-map-crop 0.5``: training also sees agents off the lane graph, as recorded maps
+    leave them; 6 epochs, seed 0). The crop is for THOMAS only: it does not help ILVM or
+    SceneTransformer (README, "Map crop over three seeds"). Loads :data:`REALISTIC_V1_CHECKPOINT` unless
+    ``checkpoint=`` is given."""
+
+    name = "thomas-realistic-v1"
+    default_checkpoint = REALISTIC_V1_CHECKPOINT

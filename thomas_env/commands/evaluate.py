@@ -167,8 +167,9 @@ def note_bundled_weights(ids, data: str | None) -> str | None:
     shown = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
     return (f"note: {shown} run{'s' if len(names) == 1 else ''} weights trained on the bundled "
             "generated highway-env scenes only; on real traffic they do not hold up "
-            "(docs/models.md, 'Real traffic: which weights'). The *-realistic-v0 built-ins are trained on the realistic "
-            "generated set; for real numbers train on your data: thomas-env train -p ID "
+            "(docs/models.md, 'Real traffic: which weights'). The *-realistic-v0 and "
+            "thomas-realistic-v1 built-ins are trained on the realistic generated set; for real "
+            "numbers train on your data: thomas-env train -p ID "
             f"--data {data} (docs/training.md).")
 
 
