@@ -143,6 +143,12 @@ class RealisticDriver(Driver):
         s = self.lane.local_coordinates(self.position)[0]
         return float(self.lane.length - s - 0.5 * self.LENGTH)
 
+    def _can_stop(self) -> bool:
+        """Whether it can stop :data:`STOP_MARGIN` before the stop line braking at most
+        :data:`STOP_MAX_DECEL`."""
+        gap = self._stop_gap() - STOP_MARGIN
+        return gap > 0.0 and self.speed ** 2 / (2.0 * gap) <= STOP_MAX_DECEL
+
     def _plan_signal(self, signals: Signals) -> None:
         """At a signalised approach: hold at the stop line while it is red (if it can stop
         braking at most :data:`STOP_MAX_DECEL`, decided once per red), go when it is green."""
@@ -157,8 +163,7 @@ class RealisticDriver(Driver):
         if self._stop_lane == li or li in self._stop_seen:
             return  # holding, or decided to go through this red
         self._stop_seen.add(li)
-        gap = self._stop_gap() - STOP_MARGIN
-        if gap > 0.0 and self.speed ** 2 / (2.0 * gap) <= STOP_MAX_DECEL:
+        if self._can_stop():
             self._stop_left, self._stop_lane = math.inf, li
 
     def _plan_stop(self) -> None:
@@ -175,8 +180,7 @@ class RealisticDriver(Driver):
         rng = self.road.np_random
         go = rng.uniform() < self.stop_probability
         dwell = rng.uniform(*self.stop_dwell)
-        gap = self._stop_gap() - STOP_MARGIN
-        if go and gap > 0.0 and self.speed ** 2 / (2.0 * gap) <= STOP_MAX_DECEL:
+        if go and self._can_stop():
             self._stop_left, self._stop_lane = max(dwell, 1e-3), li
 
     def act(self, action=None) -> None:

@@ -464,12 +464,11 @@ def register(app: typer.Typer) -> None:
         run = RunOptions(workers=workers, backend=backend, address=address, threads=threads,
                          device=dev, precision=prec, progress=progress, out_dir=out,
                          resume=resume, force=force)
-        if data not in (None, "", "default"):
-            from thomas_env.predictor import BUILTINS
+        from thomas_env.predictor import BUILTINS
 
-            note = note_bundled_weights(list(BUILTINS), data)
-            if note:
-                _err(note)
+        note = note_bundled_weights(list(BUILTINS), data)
+        if note:
+            _err(note)
         report = run_benchmark(config, run, plotter=write_benchmark_plots)
         if json_out:
             typer.echo(json.dumps(report, allow_nan=False, default=str))
