@@ -117,6 +117,10 @@ class Realism:
             stop lines (0: never, the documented realistic data set).
         signal_cycle: the signals' cycle length [s], drawn per episode.
         signal_clearance: amber plus all-red at the end of each green [s].
+        speed_wander: std of each moving vehicle's desired-speed wander, as a share of its
+            desired speed (an Ornstein-Uhlenbeck process per vehicle; 0: none, the
+            documented realistic data set).
+        speed_wander_time: the wander's correlation time [s].
         parked_occupancy: share of roadside parking slots (along
             ``ScenarioConfig.parking_lanes``) that hold a parked car.
         pedestrian_rate, cyclist_rate: arrivals per crossing [1/s] over the episode.
@@ -144,6 +148,8 @@ class Realism:
     signal_probability: float = 0.0
     signal_cycle: tuple[float, float] = (40.0, 80.0)  # [s]
     signal_clearance: float = 4.0  # [s]
+    speed_wander: float = 0.0
+    speed_wander_time: float = 3.0  # [s]
     parked_occupancy: float = 0.2
     pedestrian_rate: float = 0.03  # [1/s] per crossing
     cyclist_rate: float = 0.01  # [1/s] per crossing
@@ -168,12 +174,15 @@ class Realism:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"Realism.{name} must be in [0, 1], got {getattr(self, name)}")
         for name in ("pedestrian_rate", "cyclist_rate", "position_noise", "heading_noise",
-                     "velocity_noise"):
+                     "velocity_noise", "speed_wander"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(f"Realism.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ConfigError("Realism.noise_correlation must be in [0, 1), got "
                               f"{self.noise_correlation}")
+        if not self.speed_wander_time > 0.0:
+            raise ConfigError("Realism.speed_wander_time must be > 0, got "
+                              f"{self.speed_wander_time}")
         if self.max_agents < 2:
             raise ConfigError(f"Realism.max_agents must be >= 2, got {self.max_agents}")
         if not 0.0 <= self.signal_clearance < 0.5 * self.signal_cycle[0]:

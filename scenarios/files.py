@@ -121,6 +121,7 @@ class _Job:
     realistic: bool = False
     variant: int = 0
     signals: float = 0.0
+    speed_wander: float = 0.0
 
 
 def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
@@ -138,7 +139,8 @@ def _build(job: _Job, queue=None) -> tuple[bytes, bytes, dict]:
 
     scenes, lanes = generate_scenes(scenario_config(job.scenario, job.variant), job.cases,
                                     job.seed, split=job.split, progress=progress,
-                                    realism=Realism(signal_probability=job.signals)
+                                    realism=Realism(signal_probability=job.signals,
+                                                    speed_wander=job.speed_wander)
                                     if job.realistic else None)
     with tempfile.TemporaryDirectory() as tmp:
         mp = Path(tmp) / "map.osm"
@@ -263,11 +265,12 @@ def generate_files(
     realistic: bool = False,
     variant: int = 0,
     signals: float = 0.0,
+    speed_wander: float = 0.0,
 ) -> list[dict]:
     """Generate ``cases`` cases of ``scenario`` and write the map and the case file
     (``realistic``: with :class:`~scenarios.config.Realism`'s traffic, ``signals`` its
-    ``signal_probability``; ``variant`` >= 1: on the scenario's randomised map ``variant``,
-    :func:`~scenarios.config.map_variant`).
+    ``signal_probability`` and ``speed_wander`` its ``speed_wander``; ``variant`` >= 1: on
+    the scenario's randomised map ``variant``, :func:`~scenarios.config.map_variant`).
 
     Writes ``out/maps/<name>.osm`` and ``out/<split>/<name>_<split>.csv`` (``.csv.gz`` with
     ``compress``), ``name`` being the scenario id or ``<scenario>-map<variant>``. The
@@ -287,9 +290,9 @@ def generate_files(
         raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     if cases < 0:
         raise ConfigError(f"cases must be >= 0, got {cases}")
-    _check_signals(signals, realistic)
+    _check_traffic(signals, speed_wander, realistic)
     job = _Job(scenario, int(cases), int(seed), split, bool(compress), name,
-               bool(realistic), int(variant), float(signals))
+               bool(realistic), int(variant), float(signals), float(speed_wander))
     cb = None if progress is None else (lambda _label, done, total: progress(done, total))
     (map_bytes, case_bytes, stats), = _run_jobs([job], 1, cb)
     mp = map_path(out, name)
@@ -307,12 +310,14 @@ def generate_default(
     progress: Callable[[SplitSpec, int, int], None] | None = None,
     realistic: bool = False,
     signals: float = 0.0,
+    speed_wander: float = 0.0,
 ) -> list[dict]:
     """Regenerate the bundled default data (:data:`scenarios.DEFAULT_DATA`, or ``specs`` of
     it) under ``out`` (default: :func:`scenarios.default_data_dir`, in place); with
     ``realistic``, the realistic data set instead (:data:`scenarios.REALISTIC_DATA` unless
     ``specs`` are given; ``out`` is then required), ``signals`` being its
-    ``Realism.signal_probability`` (0: the documented set).
+    ``Realism.signal_probability`` and ``speed_wander`` its ``Realism.speed_wander`` (0: the
+    documented set).
 
     The files are generated in ``workers`` processes (default: the available cores), each with
     a pinned numpy (:data:`DISABLED_CPU_FEATURES`); the bytes do not depend on the number of
@@ -322,10 +327,10 @@ def generate_default(
     if realistic and out is None:
         raise ConfigError("the realistic data set is not bundled: give an output folder")
     out = default_data_dir() if out is None else Path(out)
-    _check_signals(signals, realistic)
+    _check_traffic(signals, speed_wander, realistic)
     specs = (REALISTIC_DATA if realistic else DEFAULT_DATA) if specs is None else tuple(specs)
     jobs = [_Job(s.scenario, s.cases, s.seed, s.split, True, s.relpath, bool(realistic),
-                 s.variant, float(signals)) for s in specs]
+                 s.variant, float(signals), float(speed_wander)) for s in specs]
     by_label = {s.relpath: s for s in specs}
     cb = None if progress is None else (
         lambda label, done, total: progress(by_label[label], done, total))
@@ -347,11 +352,20 @@ def generate_default(
     return files
 
 
-def _check_signals(signals: float, realistic: bool) -> None:
+def _check_traffic(signals: float, speed_wander: float, realistic: bool) -> None:
+    """The realistic traffic's options: a signals share in [0, 1], a wander >= 0, and
+    neither without ``realistic``.
+
+    Raises:
+        ConfigError: otherwise."""
     if not 0.0 <= float(signals) <= 1.0:
         raise ConfigError(f"signals must be a share in [0, 1], got {signals}")
+    if not float(speed_wander) >= 0.0:
+        raise ConfigError(f"speed wander must be >= 0, got {speed_wander}")
     if signals and not realistic:
         raise ConfigError("traffic signals are part of the realistic traffic: give realistic")
+    if speed_wander and not realistic:
+        raise ConfigError("the speed wander is part of the realistic traffic: give realistic")
 
 
 def generate_split(spec: SplitSpec, out: str | Path | None = None,

@@ -53,6 +53,7 @@ from scenarios.traffic import (
     add_tracker_noise,
     crossing_users,
     episode_signals,
+    episode_wander,
     parked_cars,
     personalise,
 )
@@ -439,6 +440,7 @@ def rollout(env, cfg: ScenarioConfig, seed: int, export: LaneExport,
     u = _reset(env, cfg, seed, realism)
     road = u.road
     signals = road.signals = episode_signals(cfg, realism, seed)
+    road.wander_rng = episode_wander(realism, seed)
     substeps = cfg.simulation_frequency // 10
     dt = 1.0 / cfg.simulation_frequency
     max_frames = int(round(cfg.episode_s / FRAME_DT)) + 1

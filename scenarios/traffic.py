@@ -17,6 +17,11 @@ What the bundled default scenes lack and real intersection and roundabout record
   the stop line as for a stop sign and waits for the green (unless it cannot stop braking at
   most :data:`STOP_MAX_DECEL`: then it goes on, as through an amber), so platoons brake into
   queues and queues discharge.
+* **Speed wander** (off unless ``Realism.speed_wander`` > 0): every moving vehicle's desired
+  speed drifts around its own value, an Ornstein-Uhlenbeck process per vehicle
+  (:meth:`RealisticDriver.step`), so free-flowing drivers speed up and slow down by themselves
+  over a few seconds and the drivers behind them brake and accelerate in turn, instead of
+  holding one speed until a leader or a stop line makes them change it.
 * **Parked cars** line the legs (``ScenarioConfig.parking_lanes``), beside the lane's right
   edge, off every lane; they never move (:func:`parked_cars`).
 * **Pedestrians and cyclists** walk along the sidewalks to a crosswalk
@@ -64,6 +69,10 @@ STOP_MAX_DECEL = 3.0
 #: seed stream of the signals' draws (apart from highway-env's generator, so an episode
 #: without signals draws exactly what it drew before signals existed)
 SIGNAL_STREAM = 0x516
+#: seed stream of the speed wander's draws (likewise apart from highway-env's generator)
+WANDER_STREAM = 0x3a7
+#: the wandering desired speed stays within these shares of the driver's own [-]
+WANDER_LIMITS = (0.2, 1.0)
 
 
 @dataclass
@@ -110,6 +119,15 @@ def episode_signals(cfg: ScenarioConfig, r: Realism | None, seed: int) -> Signal
                    float(r.signal_clearance), offset)
 
 
+def episode_wander(r: Realism | None, seed: int) -> np.random.Generator | None:
+    """The generator of the speed wander's draws of the episode with generator seed
+    ``seed``, or None (no realism or no wander). Its own stream: an episode without wander
+    draws exactly what it drew before the wander existed."""
+    if r is None or r.speed_wander <= 0.0:
+        return None
+    return np.random.default_rng([int(seed), WANDER_STREAM])
+
+
 class RealisticDriver(Driver):
     """A :class:`~scenarios.drivers.Driver` with its own size, stop-line behaviour and
     length-aware IDM gaps (see the module docstring).
@@ -118,17 +136,24 @@ class RealisticDriver(Driver):
         stop_lanes: lane indices at whose end the driver may stop.
         stop_probability: chance of stopping at each one.
         stop_dwell: (low, high) standing time [s].
+        speed_wander: std of the desired-speed wander, a share of the driver's own desired
+            speed (0: none); wander_time: its correlation time [s].
     """
 
     stop_lanes: frozenset = frozenset()
     stop_probability: float = 0.0
     stop_dwell: tuple = (0.0, 0.0)
+    speed_wander: float = 0.0
+    wander_time: float = 3.0
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._stop_seen: set = set()
         self._stop_left = 0.0  # [s] still to stand; > 0 while a stop is planned
         self._stop_lane = None
+        self._base_speed = None  # [m/s] the driver's own desired speed (set by personalise)
+        self._wander = None  # the wander's current share (None until the first step)
+        self._wander_set = None  # [m/s] the target speed the wander set last
 
     def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
         """highway-env's IDM gap, centre to centre, with the standstill gap taken between
@@ -202,8 +227,37 @@ class RealisticDriver(Driver):
             acc = min(acc, stop)
         return acc
 
+    def _wander_speed(self, dt: float) -> None:
+        """Advance the desired-speed wander by ``dt`` [s]: ``target_speed = own * clip(1 + w,
+        *WANDER_LIMITS)``, ``w`` an Ornstein-Uhlenbeck process of std ``speed_wander`` and
+        correlation time ``wander_time``, drawn stationary at the first step and advanced
+        exactly over ``dt`` (``w <- rho w + sqrt(1 - rho^2) speed_wander N(0, 1)``, ``rho =
+        exp(-dt / wander_time)``) from the episode's wander generator. The road's priority
+        rules come first: while highway-env's regulation holds the driver yielding (its
+        target speed 0) the wander leaves the target alone, and a target speed the rules
+        set (the lane's limit after yielding) becomes the driver's own."""
+        if getattr(self, "is_yielding", False):
+            return
+        if self._wander_set is not None and self.target_speed != self._wander_set:
+            self._base_speed = float(self.target_speed)  # set by the road's rules
+        rng = self.road.wander_rng
+        sigma = self.speed_wander
+        if self._wander is None:
+            self._wander = sigma * float(rng.normal())
+        else:
+            rho = math.exp(-dt / self.wander_time)
+            self._wander = rho * self._wander + math.sqrt(1.0 - rho * rho) * sigma * float(
+                rng.normal())
+        lo, hi = WANDER_LIMITS
+        self.target_speed = self._base_speed * min(max(1.0 + self._wander, lo), hi)
+        self._wander_set = self.target_speed
+
     def step(self, dt: float) -> None:
+        """highway-env's step; then the desired speed wanders (:meth:`_wander_speed`, with
+        ``speed_wander`` > 0) and a stop's standing time runs down."""
         super().step(dt)
+        if self.speed_wander > 0.0 and self._base_speed is not None:
+            self._wander_speed(dt)
         if self._stop_left > 0.0 and self.lane_index == self._stop_lane and \
                 self.speed < 0.2 and self._stop_gap() < STOP_MARGIN + 2.0:
             self._stop_left -= dt
@@ -236,6 +290,9 @@ def personalise(d: RealisticDriver, rng, r: Realism, cfg: ScenarioConfig) -> Rea
     d.stop_lanes = frozenset(cfg.stop_lanes)
     d.stop_probability = float(r.stop_probability)
     d.stop_dwell = tuple(r.stop_dwell)
+    d.speed_wander = float(r.speed_wander)
+    d.wander_time = float(r.speed_wander_time)
+    d._base_speed = float(d.target_speed)
     return d
 
 

@@ -323,3 +323,95 @@ def test_an_episode_without_signals_is_the_episode_of_the_set_without_them():
     env.close()
     for f in ("x", "y", "yaw", "vx", "vy", "valid"):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+
+# ------------------------------------------------------------------ speed wander
+
+
+def test_speed_wander_is_off_by_default_and_checked():
+    assert Realism().speed_wander == 0.0
+    assert traffic.episode_wander(Realism(), 7) is None
+    assert traffic.episode_wander(None, 7) is None
+    a = traffic.episode_wander(Realism(speed_wander=0.3), 7).normal(size=4)
+    assert np.array_equal(a, traffic.episode_wander(Realism(speed_wander=0.3), 7).normal(size=4))
+    with pytest.raises(ConfigError, match="Realism.speed_wander"):
+        Realism(speed_wander=-0.1)
+    with pytest.raises(ConfigError, match="Realism.speed_wander_time"):
+        Realism(speed_wander_time=0.0)
+
+
+def test_speed_wander_is_an_ornstein_uhlenbeck_process_within_the_limits():
+    """Each driver's wander has the requested std and correlation time, and its target speed
+    stays within the documented shares of its own desired speed."""
+    r = dataclasses.replace(QUIET, speed_wander=0.3, speed_wander_time=3.0)
+    cfg = get_scenario("highway-v0")  # no yielding: every step advances the wander
+    env = hw.make_env(cfg)
+    seed = hw.episode_seed(4, 0)
+    u = hw._reset(env, cfg, seed, r)
+    road = u.road
+    road.wander_rng = traffic.episode_wander(r, seed)
+    dt = 1.0 / cfg.simulation_frequency
+    drivers = [v for v in road.vehicles if isinstance(v, traffic.RealisticDriver)]
+    assert len(drivers) >= 10
+    w = np.zeros((len(drivers), 400))
+    for k in range(w.shape[1]):
+        road.act()
+        road.step(dt)
+        for i, d in enumerate(drivers):
+            w[i, k] = d._wander
+            share = d.target_speed / d._base_speed
+            assert traffic.WANDER_LIMITS[0] - 1e-12 <= share <= traffic.WANDER_LIMITS[1] + 1e-12
+            assert share == pytest.approx(min(max(1.0 + d._wander, 0.2), 1.0))
+    env.close()
+    assert abs(w.std() - 0.3) < 0.05
+    lag = int(round(3.0 / dt))  # one correlation time: exp(-1)
+    rho = np.corrcoef(w[:, :-lag].ravel(), w[:, lag:].ravel())[0, 1]
+    assert abs(rho - np.exp(-1.0)) < 0.1
+
+
+def test_speed_wander_keeps_the_yield_rules():
+    """The wander leaves a yielding driver's target speed (0) alone: with it, intersection
+    and roundabout episodes crash no more vehicles than the same episodes without it (a
+    wander that overwrote the yield crashed 4 vehicles in the three intersection episodes,
+    none without)."""
+    on = dataclasses.replace(QUIET, speed_wander=0.3)
+    for sid in ("intersection-v0", "roundabout-v0"):
+        cfg = get_scenario(sid)
+        env = hw.make_env(cfg)
+        export = hw.scenario_lanes(cfg, env)
+        crashed = {}
+        for name, r in (("off", QUIET), ("on", on)):
+            crashed[name] = sum(int((hw.rollout(env, cfg, hw.episode_seed(11, e), export,
+                                                r).crash_frame >= 0).sum()) for e in range(3))
+        env.close()
+        assert crashed["on"] <= crashed["off"] + 1, (sid, crashed)
+
+
+def test_speed_wander_changes_the_traffic_and_is_reproducible():
+    r = dataclasses.replace(QUIET, speed_wander=0.3)
+    cfg = get_scenario("merge-v0")
+    env = hw.make_env(cfg)
+    export = hw.scenario_lanes(cfg, env)
+    seed = hw.episode_seed(2, 0)
+    a = hw.rollout(env, cfg, seed, export, r)
+    b = hw.rollout(env, cfg, seed, export, r)
+    c = hw.rollout(env, cfg, seed, export, QUIET)
+    env.close()
+    for f in ("x", "y", "vx", "vy", "valid"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    assert a.x.shape != c.x.shape or not np.array_equal(a.x, c.x)
+
+
+def test_generate_speed_wander_option(tmp_path, capsys):
+    from thomas_env.cli import main
+
+    assert main(["generate", "--scenario", "merge-v0", "--cases", "2", "--seed", "4",
+                 "--speed-wander", "0.3", "--out", str(tmp_path)]) == 2
+    assert "--realistic" in capsys.readouterr().err
+    assert main(["generate", "--scenario", "merge-v0", "--cases", "2", "--seed", "4",
+                 "--realistic", "--speed-wander", "-1", "--out", str(tmp_path)]) == 2
+    assert "wander" in capsys.readouterr().err
+    assert main(["generate", "--scenario", "merge-v0", "--cases", "2", "--seed", "4",
+                 "--realistic", "--speed-wander", "0.3", "--out", str(tmp_path),
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["cases"] == 2

@@ -16,6 +16,8 @@
   ``--realistic``.
 * ``--realistic --signals P``: in a share ``P`` of the episodes the intersection approaches
   run fixed-time traffic signals instead of stop lines (``Realism.signal_probability``).
+* ``--realistic --speed-wander S``: every moving driver's desired speed wanders with std
+  ``S`` of its own (``Realism.speed_wander``).
 * ``thomas-env generate --list`` lists the scenario ids.
 
 Progress goes to stderr; ``--json`` prints one JSON object on stdout: ``files`` (path, kind,
@@ -78,6 +80,11 @@ def register(app: typer.Typer) -> None:
             help="With --realistic: share of the episodes whose intersection approaches run "
                  "fixed-time traffic signals instead of stop lines (docs/data.md, 'Traffic "
                  "signals'); 0, the default, gives the documented realistic data set."),
+        speed_wander: float = typer.Option(
+            0.0, "--speed-wander", metavar="S",
+            help="With --realistic: std of every moving driver's desired-speed wander, a "
+                 "share of its desired speed (docs/data.md, 'Speed wander'); 0, the default, "
+                 "gives the documented realistic data set."),
         list_only: bool = typer.Option(False, "--list", help="List the scenario ids."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -98,6 +105,9 @@ def register(app: typer.Typer) -> None:
         t0 = time.perf_counter()
         if signals and not realistic:
             raise ConfigError("--signals is part of the realistic traffic: add --realistic")
+        if speed_wander and not realistic:
+            raise ConfigError("--speed-wander is part of the realistic traffic: add "
+                              "--realistic")
         if variant and scenario is None:
             raise ConfigError("--map N picks a randomised map of one scenario type: give "
                               "--scenario")
@@ -111,7 +121,7 @@ def register(app: typer.Typer) -> None:
             _stderr(f"generating the realistic data set in {out}")
             show = _Progress()
             files = sf.generate_default(
-                out, realistic=True, signals=signals,
+                out, realistic=True, signals=signals, speed_wander=speed_wander,
                 progress=lambda spec, done, total: show(spec.relpath, done, total))
         elif default:
             if scenario is not None:
@@ -133,7 +143,7 @@ def register(app: typer.Typer) -> None:
             files = sf.generate_files(
                 scenario, cases, seed, out, split=split, compress=gzip_out,
                 progress=lambda done, total: show(name, done, total), realistic=realistic,
-                variant=variant, signals=signals)
+                variant=variant, signals=signals, speed_wander=speed_wander)
         seconds = time.perf_counter() - t0
         summary = {
             "files": files,
