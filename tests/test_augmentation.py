@@ -346,6 +346,74 @@ def test_map_crop_draws_from_its_own_stream(bundled):
     assert np.array_equal(out.lane_ctr, prep.lane_ctr)
 
 
+def _path_points(prep, i):
+    return np.concatenate([np.stack([prep.hx[i], prep.hy[i]], -1), prep.fxy[i]])
+
+
+def test_speed_trend_retimes_moving_agents_along_their_paths():
+    """Each moving agent keeps its path, current position and velocity; its step lengths
+    change by a * dt^2 * (k + 1/2) for one acceleration a within the documented range (a
+    straight-line fit leaves rounding), and its history speeds by a * k * dt."""
+    from predictors.common.features import SPEED_TREND_ACCEL, SPEED_TREND_DT
+
+    prep = training_window(synthetic_scene(num_agents=6, seed=0), CFG)
+    h = prep.hx.shape[1]
+    dt = SPEED_TREND_DT
+    seen = set()
+    for seed in range(6):
+        out = augment_window(prep, Augmentation(speed_trend=1.0), seed, reference=None,
+                             loss_idx=np.zeros(0, int))
+        np.testing.assert_array_equal(out.hyaw, prep.hyaw)
+        np.testing.assert_array_equal(out.fval, prep.fval)
+        for i in range(prep.hx.shape[0]):
+            assert (out.hx[i, -1], out.hy[i, -1]) == (prep.hx[i, -1], prep.hy[i, -1])
+            assert (out.hvx[i, -1], out.hvy[i, -1]) == (prep.hvx[i, -1], prep.hvy[i, -1])
+            d0 = np.hypot(*np.diff(_path_points(prep, i), axis=0).T)
+            d1 = np.hypot(*np.diff(_path_points(out, i), axis=0).T)
+            k = np.arange(d0.size) - (h - 1) + 0.5
+            go = d1 > 1e-9  # the steps it still moves (a braking agent may come to a stop)
+            assert go[: h - 1].all() and (np.diff(go.astype(int)) <= 0).all()
+            slope, icpt = np.polyfit(k[go], (d1 - d0)[go], 1)
+            a = slope / dt ** 2
+            assert SPEED_TREND_ACCEL[0] - 1e-6 <= a <= SPEED_TREND_ACCEL[1] + 1e-6
+            assert abs(icpt) < 1e-3
+            assert np.abs((d1 - d0 - (slope * k + icpt))[go]).max() < 1e-3
+            assert (d0[~go] + a * dt ** 2 * k[~go] <= 1e-3).all()
+            v0, v1 = np.hypot(prep.hvx[i], prep.hvy[i]), np.hypot(out.hvx[i], out.hvy[i])
+            kh = np.arange(-(h - 1), 1)
+            np.testing.assert_allclose(v1, np.maximum(v0 + a * kh * dt, 0.0), atol=1e-3)
+            seen.add(round(a, 6))
+    assert len(seen) > 10  # one draw per agent and seed
+
+
+def test_speed_trend_leaves_standing_agents_and_draws_from_its_own_stream():
+    scene = synthetic_scene(num_agents=6, seed=0)
+    tr = scene.trajectory
+    x, y = tr.x.copy(), tr.y.copy()
+    x[0], y[0] = x[0, 0], y[0, 0]  # agent 0 stands throughout
+    vx, vy = tr.vx.copy(), tr.vy.copy()
+    vx[0] = vy[0] = 0.0
+    scene = dataclasses.replace(scene, trajectory=dataclasses.replace(tr, x=x, y=y, vx=vx,
+                                                                      vy=vy))
+    prep = training_window(scene, CFG)
+    j = int(np.flatnonzero(prep.agent_index == 0)[0])
+    out = augment_window(prep, Augmentation(speed_trend=1.0), 3, reference=None,
+                         loss_idx=np.zeros(0, int))
+    np.testing.assert_array_equal(_path_points(out, j), _path_points(prep, j))
+    moved = [i for i in range(prep.hx.shape[0]) if i != j]
+    assert all(not np.array_equal(_path_points(out, i), _path_points(prep, i)) for i in moved)
+    off = augment_window(prep, Augmentation(speed_trend=1e-12, rotate=True), 3,
+                         reference=None, loss_idx=np.zeros(0, int))
+    np.testing.assert_array_equal(off.fxy, prep.fxy)
+    # the other options' draws do not change when the trend is turned on
+    base = augment_window(prep, ALL, 11, reference=None, loss_idx=np.zeros(0, int))
+    both = augment_window(prep, dataclasses.replace(ALL, speed_trend=0.7), 11,
+                          reference=None, loss_idx=np.zeros(0, int))
+    for name in ("agent_index", "hyaw", "last_yaw", "present"):
+        assert np.array_equal(getattr(base, name), getattr(both, name)), name
+    assert "speed_trend=0.7" in dataclasses.replace(ALL, speed_trend=0.7).describe()
+
+
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), p=st.floats(0.0, 1.0))
 def test_dropout_property_never_drops_protected_agents(crowd, seed, p):
@@ -440,7 +508,7 @@ def test_augmented_run_resumes_exactly_and_with_workers(tmp_path):
 
 
 @pytest.mark.parametrize("kw", [{"reflect": -0.1}, {"reflect": 1.5}, {"agent_dropout": 2},
-                                {"map_crop": 1.5},
+                                {"map_crop": 1.5}, {"speed_trend": -0.5},
                                 {"history_noise": -1.0}, {"heading_noise": float("nan")},
                                 {"rotate": 1}, {"reflect": "0.5"}])
 def test_bad_values_are_config_errors(kw):
@@ -498,7 +566,8 @@ def test_cli_augment_options_reach_fit_and_survive_a_resume(data_root, tmp_path,
     meta = torch.load(out, weights_only=True)["meta"]
     assert meta["train_config"]["augment"] == {"rotate": True, "reflect": 0.5,
                                                "agent_dropout": 0.2, "history_noise": 0.1,
-                                               "heading_noise": 0.02, "map_crop": 0.0}
+                                               "heading_noise": 0.02, "map_crop": 0.0,
+                                               "speed_trend": 0.0}
     assert "--augment-reflect 0.5" in meta["command"] and "--augment-rotate" in meta["command"]
     # --resume without --augment-* keeps the run's augmentation
     assert main([*base, "--epochs", "2", "--resume", str(out)]) == 0
@@ -513,6 +582,7 @@ def test_cli_augment_options_reach_fit_and_survive_a_resume(data_root, tmp_path,
     (["--augment-dropout", "-0.1"], "--augment-dropout -0.1 is out of range"),
     (["--augment-history-noise", "-2"], "--augment-history-noise -2.0 is out of range"),
     (["--augment-heading-noise", "nan"], "--augment-heading-noise nan is not finite"),
+    (["--augment-speed-trend", "2"], "--augment-speed-trend 2.0 is out of range"),
 ])
 def test_cli_bad_augment_values_exit_2(data_root, capsys, args, message):
     assert main(["train", "-p", "thomas-v0", "--data", str(data_root), *args]) == 2

@@ -584,6 +584,7 @@ class Augmentation:
     history_noise: float = 0.0  # [m]
     heading_noise: float = 0.0  # [rad]
     map_crop: float = 0.0  # probability
+    speed_trend: float = 0.0  # probability per moving agent
 
     def __post_init__(self) -> None:
         check_fields(self, AUGMENT_RULES)
@@ -592,7 +593,8 @@ class Augmentation:
     def active(self) -> bool:
         """Whether any option is on (else samples are exactly the plain ones)."""
         return bool(self.rotate or self.reflect > 0 or self.agent_dropout > 0
-                    or self.history_noise > 0 or self.heading_noise > 0 or self.map_crop > 0)
+                    or self.history_noise > 0 or self.heading_noise > 0 or self.map_crop > 0
+                    or self.speed_trend > 0)
 
     def describe(self) -> str:
         """``"rotate, reflect=0.5, agent_dropout=0.1"``: the options that are on ('off')."""
@@ -610,9 +612,18 @@ AUGMENT_RULES = {
     "history_noise": Real(0.0, 100.0, unit="[m]"),
     "heading_noise": Real(0.0, math.pi, unit="[rad]"),
     "map_crop": Real(0.0, 1.0, unit="(probability)"),
+    "speed_trend": Real(0.0, 1.0, unit="(probability)"),
 }
 #: [m] range of how far behind the crop's edge the chosen agent lies (:attr:`Augmentation.map_crop`)
 MAP_CROP_DEPTH = (0.0, 30.0)
+#: [m/s2] range of the extra acceleration of :attr:`Augmentation.speed_trend` (about the
+#: gentle braking and pulling away of urban traffic, below the 3 m/s2 of a firm stop)
+SPEED_TREND_ACCEL = (-2.0, 1.5)
+#: [m/s] agents slower than this on average over their observed history keep their motion
+#: (standing and parked agents stay standing)
+SPEED_TREND_MIN_SPEED = 1.0
+#: [s] time step of the windows the trend is applied to (the INTERACTION 10 Hz rate)
+SPEED_TREND_DT = 0.1
 
 #: the left/right relations swapped by a reflection
 _MIRRORED = {"left": "right", "right": "left"}
@@ -629,10 +640,10 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
     arrays, ``prep`` untouched, so cached windows and lane graphs can be shared).
 
     Each option draws from its own stream (``SeedSequence(seed).spawn``), so turning one on
-    or off leaves the others' draws unchanged. Order: history noise, reflection, rotation,
-    agent dropout (the rows of the dropped agents removed), then the map crop (in the
-    original frame, which rotation and reflection do not change for the lanes' relation to
-    the agents).
+    or off leaves the others' draws unchanged. Order: the speed trend (on the logged
+    histories and futures), history noise, reflection, rotation, agent dropout (the rows of
+    the dropped agents removed), then the map crop (in the original frame, which rotation
+    and reflection do not change for the lanes' relation to the agents).
 
     Args:
         prep: the window (original frame; N present agents, H history steps).
@@ -646,14 +657,17 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
     """
     if not aug.active:
         return prep
-    g_noise, g_reflect, g_rotate, g_drop, g_crop = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(5))
+    g_noise, g_reflect, g_rotate, g_drop, g_crop, g_trend = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(6))
     n, h = prep.hx.shape
     hx, hy, hyaw, hvy = prep.hx, prep.hy, prep.hyaw, prep.hvy
     last_xy, last_yaw, lane_ctr, edges, fxy = (prep.last_xy, prep.last_yaw, prep.lane_ctr,
                                                prep.edges, prep.fxy)
     past = np.zeros((n, h), dtype=bool)
     past[:, :-1] = prep.hv[:, :-1]  # observed steps before the current one
+    hvx = prep.hvx
+    if aug.speed_trend > 0 and fxy is not None:
+        hx, hy, hvx, hvy, fxy = _speed_trend(prep, aug.speed_trend, g_trend)
     if aug.history_noise > 0:
         noise = g_noise.standard_normal((2, n, h)) * aug.history_noise
         hx = np.where(past, hx + noise[0], hx)
@@ -672,7 +686,7 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
         # the scene frame's heading is the reference agent's last_yaw (which nothing else
         # reads): offsetting it turns the frame, and so every scene-frame array
         last_yaw = last_yaw + g_rotate.uniform(-np.pi, np.pi)
-    out = dataclasses.replace(prep, hx=hx, hy=hy, hyaw=hyaw, hvy=hvy, last_xy=last_xy,
+    out = dataclasses.replace(prep, hx=hx, hy=hy, hyaw=hyaw, hvx=hvx, hvy=hvy, last_xy=last_xy,
                               last_yaw=last_yaw, lane_ctr=lane_ctr, edges=edges, fxy=fxy)
     if aug.agent_dropout > 0:
         idx = prep.agent_index
@@ -690,6 +704,77 @@ def augment_window(prep: PreparedScene, aug: Augmentation, seed: int, *,
             out = dataclasses.replace(out, present=present, **rows)
     if aug.map_crop > 0 and g_crop.random() < aug.map_crop:
         out = _crop_map(out, g_crop, loss_idx)
+    return out
+
+
+def _speed_trend(prep: PreparedScene, p: float, rng: np.random.Generator
+                 ) -> tuple[np.ndarray, ...]:
+    """``(hx, hy, hvx, hvy, fxy)`` of ``prep`` with :attr:`Augmentation.speed_trend`: each
+    moving agent, with probability ``p``, re-timed along its own logged path.
+
+    An agent's path is the polyline through its observed history and logged future (both
+    contiguous, else it is left as it is); ``s(k)`` its arc length at step ``k`` (step 0 the
+    current one, ``dt`` = :data:`SPEED_TREND_DT`). With extra acceleration ``a`` its step
+    lengths become ``max(ds_k + a dt^2 (k + 1/2), 0)`` (that of ``s(k) + a (k dt)^2 / 2``,
+    never backwards) and its positions are those at the new arc lengths, on the path (on
+    the straight extension of its end segments beyond them); its velocity at each history
+    step is scaled to ``max(v_k + a k dt, 0)``. The current position and velocity do not
+    change, nor do the headings.
+    """
+    n, h = prep.hx.shape
+    hx, hy, hvx, hvy = prep.hx.copy(), prep.hy.copy(), prep.hvx.copy(), prep.hvy.copy()
+    fxy = prep.fxy.copy()
+    t_f = fxy.shape[1]
+    pick = rng.random(n) < p
+    accel = rng.uniform(*SPEED_TREND_ACCEL, size=n)
+    dt = SPEED_TREND_DT
+    for i in np.flatnonzero(pick):
+        hv, fv = prep.hv[i], prep.fval[i]
+        nh = int(hv[::-1].argmin()) if not hv.all() else h  # observed steps, current included
+        nf = int(fv.argmin()) if not fv.all() else t_f
+        if nh < 2 or not hv[h - nh:].all() or fv[nf:].any():
+            continue  # a gap in the history, or a future that comes back after a gap
+        v = np.hypot(hvx[i, h - nh:], hvy[i, h - nh:])
+        if v.mean() < SPEED_TREND_MIN_SPEED:
+            continue
+        pts = np.concatenate([np.stack([hx[i, h - nh:], hy[i, h - nh:]], -1), fxy[i, :nf]])
+        k = np.arange(-(nh - 1), nf + 1, dtype=np.float64)  # step of each point (0: now)
+        seg = np.diff(pts, axis=0)
+        ds = np.hypot(seg[:, 0], seg[:, 1])
+        if ds.sum() <= 0.0:
+            continue
+        s = np.concatenate([[0.0], np.cumsum(ds)])
+        s0 = s[nh - 1]
+        a = accel[i]
+        ds_new = np.maximum(ds + a * dt * dt * (k[:-1] + 0.5), 0.0)
+        s_new = np.concatenate([[0.0], np.cumsum(ds_new)])
+        s_new += s0 - s_new[nh - 1]  # the current point stays where it is
+        new = _along(pts, s, s_new)
+        new[nh - 1] = pts[nh - 1]
+        hx[i, h - nh:], hy[i, h - nh:] = new[:nh, 0], new[:nh, 1]
+        fxy[i, :nf] = new[nh:]
+        scale = np.where(v > 1e-9, np.maximum(v + a * k[:nh] * dt, 0.0) / np.maximum(v, 1e-9),
+                         1.0)
+        scale[-1] = 1.0
+        hvx[i, h - nh:] *= scale
+        hvy[i, h - nh:] *= scale
+    return hx, hy, hvx, hvy, fxy
+
+
+def _along(pts: np.ndarray, s: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(Q, 2) points at arc lengths ``q`` (Q,) along the polyline ``pts`` (K, 2) whose
+    cumulative lengths are ``s`` (K,), continued straight beyond both ends (zero-length
+    segments are skipped)."""
+    keep = np.concatenate([[True], np.diff(s) > 0])
+    pts, s = pts[keep], s[keep]
+    if len(s) == 1:
+        return np.repeat(pts, len(q), axis=0)
+    out = np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], -1)
+    u0 = (pts[1] - pts[0]) / (s[1] - s[0])
+    u1 = (pts[-1] - pts[-2]) / (s[-1] - s[-2])
+    lo, hi = q < s[0], q > s[-1]
+    out[lo] = pts[0] + (q[lo] - s[0])[:, None] * u0
+    out[hi] = pts[-1] + (q[hi] - s[-1])[:, None] * u1
     return out
 
 

@@ -8,7 +8,7 @@
                      [--accumulate K] [--workers N] [--model-config JSON] [--val-data PATH]
                      [--augment-rotate] [--augment-reflect P] [--augment-dropout P]
                      [--augment-history-noise M] [--augment-heading-noise RAD]
-                     [--augment-map-crop P] [--json]
+                     [--augment-map-crop P] [--augment-speed-trend P] [--json]
 
 Trainers are looked up in :data:`TRAINERS`, a view of the ``trainer`` field of the predictor
 registry (:class:`thomas_env.predictor.PredictorSpec`; predictor id -> ``"module:function"``,
@@ -205,7 +205,8 @@ AUGMENT_OPTIONS = {"rotate": "--augment-rotate", "reflect": "--augment-reflect",
                    "agent_dropout": "--augment-dropout",
                    "history_noise": "--augment-history-noise",
                    "heading_noise": "--augment-heading-noise",
-                   "map_crop": "--augment-map-crop"}
+                   "map_crop": "--augment-map-crop",
+                   "speed_trend": "--augment-speed-trend"}
 
 
 def augmentation_of(**given):
@@ -307,6 +308,11 @@ def register(app: typer.Typer) -> None:
             None, "--augment-map-crop", metavar="P", help="Augmentation: probability in "
             "[0, 1] of cropping the map so that a loss agent is left off the lane graph (as "
             "recorded maps end)."),
+        augment_speed_trend: float = typer.Option(
+            None, "--augment-speed-trend", metavar="P", help="Augmentation: probability in "
+            "[0, 1] per moving agent of a constant extra acceleration along its path over "
+            "the whole window, so that a history's braking or speeding up goes on in its "
+            "future."),
     ) -> None:
         """Train PREDICTOR on --data (progress and per-epoch validation on stderr)."""
         fn = get_trainer(predictor)
@@ -326,7 +332,8 @@ def register(app: typer.Typer) -> None:
                                   agent_dropout=augment_dropout,
                                   history_noise=augment_history_noise,
                                   heading_noise=augment_heading_noise,
-                                  map_crop=augment_map_crop)
+                                  map_crop=augment_map_crop,
+                                  speed_trend=augment_speed_trend)
         from predictors.common.device import check_precision, resolve_device
 
         dev = resolve_device(device)
@@ -377,7 +384,8 @@ def register(app: typer.Typer) -> None:
                 ("--augment-reflect", augment_reflect), ("--augment-dropout", augment_dropout),
                 ("--augment-history-noise", augment_history_noise),
                 ("--augment-heading-noise", augment_heading_noise),
-                ("--augment-map-crop", augment_map_crop)]
+                ("--augment-map-crop", augment_map_crop),
+                ("--augment-speed-trend", augment_speed_trend)]
         command = " ".join(["thomas-env", "train"] + [
             f"{k} {shlex.quote(str(v))}" for k, v in opts if v is not None])
         if augment_rotate is not None:
