@@ -118,16 +118,9 @@ def _load_failure(path: Path, e: BaseException) -> CheckpointError:
                            f"{type(e).__name__}: {_first_sentence(msg)})")
 
 
-def read_checkpoint(path: str | os.PathLike, *, arch: str, version: int) -> dict:
-    """Load ``path`` safely (``torch.load(weights_only=True)``) and check its layout, ``arch``
-    and ``version``.
-
-    Raises:
-        CheckpointError: one line naming the file: not found, a directory, empty, truncated or
-            corrupted, not a ``torch.save`` file, holding objects the safe loader refuses, not
-            a checkpoint dict, other arch or version.
-    """
-    path = Path(path)
+def _safe_load(path: Path) -> object:
+    """``torch.load(path, weights_only=True)`` on CPU, every failure a one-line
+    :class:`CheckpointError` naming the file (see :func:`read_checkpoint`)."""
     if path.is_dir():
         raise CheckpointError(f"{path}: is a directory, not a checkpoint file")
     if not path.exists():
@@ -144,9 +137,40 @@ def read_checkpoint(path: str | os.PathLike, *, arch: str, version: int) -> dict
         with warnings.catch_warnings():
             # torch warns about pickle protocols it may not support; the error says enough
             warnings.simplefilter("ignore")
-            obj = torch.load(path, map_location="cpu", weights_only=True)
+            return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # pickle errors, truncated files, unsafe globals, zip garbage
         raise _load_failure(path, e) from e
+
+
+def checkpoint_meta(path: str | os.PathLike) -> dict:
+    """The ``meta`` dict of the checkpoint ``path`` (provenance: training command, data,
+    ``train_config``, ...), read with the safe loader; ``{}`` when it has none.
+
+    Raises:
+        CheckpointError: as :func:`read_checkpoint` for a file it cannot read, or a file that
+            is not a checkpoint dict or whose ``meta`` is not a dict.
+    """
+    path = Path(path)
+    obj = _safe_load(path)
+    if not isinstance(obj, dict) or "state_dict" not in obj:
+        raise CheckpointError(f"{path}: not a thomas-env checkpoint")
+    meta = obj.get("meta", {})
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: 'meta' must be a dict, got {type(meta).__name__}")
+    return meta
+
+
+def read_checkpoint(path: str | os.PathLike, *, arch: str, version: int) -> dict:
+    """Load ``path`` safely (``torch.load(weights_only=True)``) and check its layout, ``arch``
+    and ``version``.
+
+    Raises:
+        CheckpointError: one line naming the file: not found, a directory, empty, truncated or
+            corrupted, not a ``torch.save`` file, holding objects the safe loader refuses, not
+            a checkpoint dict, other arch or version.
+    """
+    path = Path(path)
+    obj = _safe_load(path)
     if not isinstance(obj, dict) or "state_dict" not in obj:
         what = "a dict without a 'state_dict' key" if isinstance(obj, dict) else \
             f"a {type(obj).__name__}, not a dict"

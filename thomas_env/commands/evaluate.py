@@ -144,14 +144,12 @@ def bundled_weights(ids) -> list[str]:
 
 def _checkpoint_data(path: str) -> str | None:
     """``meta["data"]`` of the checkpoint ``path`` (None when absent or unreadable)."""
-    try:
-        import torch
+    from predictors.common.checkpoint import checkpoint_meta
 
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # noqa: BLE001  (a note only: an unreadable file fails later, clearly)
+    try:
+        data = checkpoint_meta(path).get("data")
+    except ThomasEnvError:  # a note only: an unreadable file fails later, clearly
         return None
-    meta = ck.get("meta") if isinstance(ck, dict) else None
-    data = meta.get("data") if isinstance(meta, dict) else None
     return data if isinstance(data, str) else None
 
 

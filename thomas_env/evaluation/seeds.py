@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from thomas_env.errors import ConfigError
+from thomas_env.errors import CheckpointError, ConfigError
 
 #: the figures of a seed table; distances in metres, rates as fractions
 SEED_METRICS = ("minSFDE", "SMR", "cSMR", "SCR", "MR")
@@ -134,15 +134,17 @@ def parse_group(spec: str) -> SeedGroup:
 
 def checkpoint_seed(path: str) -> int | None:
     """The training seed stored in a checkpoint written by ``thomas-env train`` (None: not
-    recorded)."""
-    import torch
+    recorded). Read with the safe loader
+    (:func:`predictors.common.checkpoint.checkpoint_meta`).
+
+    Raises:
+        ConfigError: a file that is not a readable checkpoint."""
+    from predictors.common.checkpoint import checkpoint_meta
 
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is the user's input
-        raise ConfigError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})"
-                          ) from None
-    meta = ckpt.get("meta", {}) if isinstance(ckpt, dict) else {}
+        meta = checkpoint_meta(path)
+    except CheckpointError as e:
+        raise ConfigError(f"not a readable checkpoint: {e}") from None
     seed = (meta.get("train_config") or {}).get("seed")
     return None if seed is None else int(seed)
 
