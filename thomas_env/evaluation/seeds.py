@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from thomas_env.errors import CheckpointError, ConfigError
+from thomas_env.errors import ConfigError
 
 #: the figures of a seed table; distances in metres, rates as fractions
 SEED_METRICS = ("minSFDE", "SMR", "cSMR", "SCR", "MR")
@@ -134,18 +134,21 @@ def parse_group(spec: str) -> SeedGroup:
 
 def checkpoint_seed(path: str) -> int | None:
     """The training seed stored in a checkpoint written by ``thomas-env train`` (None: not
-    recorded). Read with the safe loader
-    (:func:`predictors.common.checkpoint.checkpoint_meta`).
+    recorded). Read with torch's safe loader (``weights_only=True``, as every checkpoint
+    here; the library may not import ``predictors``, so not through
+    :func:`predictors.common.checkpoint.checkpoint_meta`).
 
     Raises:
         ConfigError: a file that is not a readable checkpoint."""
-    from predictors.common.checkpoint import checkpoint_meta
+    import torch
 
     try:
-        meta = checkpoint_meta(path)
-    except CheckpointError as e:
-        raise ConfigError(f"not a readable checkpoint: {e}") from None
-    seed = (meta.get("train_config") or {}).get("seed")
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is the user's input
+        raise ConfigError(f"{path}: not a readable checkpoint ({type(e).__name__}: "
+                          f"{str(e).splitlines()[0] if str(e) else ''})") from None
+    meta = ckpt.get("meta", {}) if isinstance(ckpt, dict) else {}
+    seed = ((meta if isinstance(meta, dict) else {}).get("train_config") or {}).get("seed")
     return None if seed is None else int(seed)
 
 
