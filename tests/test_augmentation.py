@@ -402,6 +402,17 @@ def test_speed_trend_leaves_standing_agents_and_draws_from_its_own_stream():
     np.testing.assert_array_equal(_path_points(out, j), _path_points(prep, j))
     moved = [i for i in range(prep.hx.shape[0]) if i != j]
     assert all(not np.array_equal(_path_points(out, i), _path_points(prep, i)) for i in moved)
+    # an agent with a gap in its observed history is left as it is
+    valid = tr.valid.copy()
+    valid[1, 3] = False
+    gappy = training_window(dataclasses.replace(scene, trajectory=dataclasses.replace(
+        tr, x=x, y=y, vx=vx, vy=vy, valid=valid)), CFG)
+    g = int(np.flatnonzero(gappy.agent_index == 1)[0])
+    assert not gappy.hv[g, 3] and gappy.hv[g, 4:].all()
+    out_g = augment_window(gappy, Augmentation(speed_trend=1.0), 3, reference=None,
+                           loss_idx=np.zeros(0, int))
+    np.testing.assert_array_equal(_path_points(out_g, g), _path_points(gappy, g))
+    np.testing.assert_array_equal(out_g.hvx[g], gappy.hvx[g])
     off = augment_window(prep, Augmentation(speed_trend=1e-12, rotate=True), 3,
                          reference=None, loss_idx=np.zeros(0, int))
     np.testing.assert_array_equal(off.fxy, prep.fxy)

@@ -730,9 +730,9 @@ def _speed_trend(prep: PreparedScene, p: float, rng: np.random.Generator
     dt = SPEED_TREND_DT
     for i in np.flatnonzero(pick):
         hv, fv = prep.hv[i], prep.fval[i]
-        nh = int(hv[::-1].argmin()) if not hv.all() else h  # observed steps, current included
-        nf = int(fv.argmin()) if not fv.all() else t_f
-        if nh < 2 or not hv[h - nh:].all() or fv[nf:].any():
+        nh = int(hv[::-1].argmin()) if not hv.all() else h  # last observed run, current incl.
+        nf = int(fv.argmin()) if not fv.all() else t_f  # first logged run of the future
+        if nh < 2 or hv[: h - nh].any() or fv[nf:].any():
             continue  # a gap in the history, or a future that comes back after a gap
         v = np.hypot(hvx[i, h - nh:], hvy[i, h - nh:])
         if v.mean() < SPEED_TREND_MIN_SPEED:
