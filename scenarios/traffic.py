@@ -256,7 +256,7 @@ class RealisticDriver(Driver):
         """highway-env's step; then the desired speed wanders (:meth:`_wander_speed`, with
         ``speed_wander`` > 0) and a stop's standing time runs down."""
         super().step(dt)
-        if self.speed_wander > 0.0 and self._base_speed is not None:
+        if self.speed_wander > 0.0:  # set by personalise, with _base_speed
             self._wander_speed(dt)
         if self._stop_left > 0.0 and self.lane_index == self._stop_lane and \
                 self.speed < 0.2 and self._stop_gap() < STOP_MARGIN + 2.0:
