@@ -79,6 +79,38 @@ def test_parallel_preprocess_equals_sequential(tmp_path):
         np.testing.assert_array_equal(pa[1], pb[1])
 
 
+def test_parallel_preprocess_with_max_scenes_encodes_only_what_it_keeps(tmp_path):
+    """--max-scenes with --workers: each task encodes at most that many scenes, and the cache
+    equals the sequential one (the parallel path used to encode every scene of every file and
+    trim afterwards)."""
+    from predictors.common.cache import _parallel_parts, cache_sources
+
+    tasks, split_arg = cache_sources(None, "train")
+    assert len(tasks) == 4
+    totals: list[int] = []
+
+    def on_msg(kind, n):
+        if kind == "total":
+            totals.append(n)
+
+    out = tmp_path / "parts"
+    out.mkdir()
+    parts = _parallel_parts(tasks, split_arg, feature_config(), out, 256, 2, on_msg,
+                            max_scenes=20)
+    assert 2 <= len(parts) <= 4 and all(p is not None for p in parts)
+    assert totals and all(t <= 20 for t in totals)
+    assert sum(len(p["ids"]) for p in parts) == sum(totals) <= 20 * len(parts)
+    seq = build_cache(None, tmp_path / "seq", feature_config(), max_scenes=20,
+                      progress=False, workers=1)
+    par = build_cache(None, tmp_path / "par", feature_config(), max_scenes=20,
+                      progress=False, workers=2)
+    assert seq["scenes"] == par["scenes"] == 20
+    a, b = FeatureCache(tmp_path / "seq"), FeatureCache(tmp_path / "par")
+    assert a.scene_ids == b.scene_ids
+    for i in (0, 19):
+        np.testing.assert_array_equal(a.window(i).fxy, b.window(i).fxy)
+
+
 def test_cached_window_equals_the_scene_window(cache32):
     from predictors.common.features import prepared_candidates, training_window
 

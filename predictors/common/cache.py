@@ -316,7 +316,8 @@ def build_cache(
                 if remaining is not None:
                     remaining -= len(parts[i]["ids"])
         else:
-            parts = _parallel_parts(tasks, split_arg, cfg, out, shard_scenes, workers, on_msg)
+            parts = _parallel_parts(tasks, split_arg, cfg, out, shard_scenes, workers, on_msg,
+                                    max_scenes)
             if max_scenes is not None:
                 parts = _trim_parts(parts, max_scenes, out)
     finally:
@@ -334,28 +335,55 @@ class _InlineQueue:
         self.fn(*msg)
 
 
-def _parallel_parts(tasks, split_arg, cfg, out, shard_scenes, workers, on_msg) -> list[dict]:
+def _parallel_parts(tasks, split_arg, cfg, out, shard_scenes, workers, on_msg,
+                    max_scenes: int | None = None) -> list[dict]:
+    """The parts of ``tasks`` (in task order), written by ``workers`` processes.
+
+    With ``max_scenes`` no task encodes more than that many scenes, at most ``workers`` tasks
+    run at a time, and no further task starts once the finished tasks at the front of the
+    order hold ``max_scenes`` scenes: the parts of the tasks that ran are returned (those past
+    the first ``max_scenes`` scenes are for :func:`_trim_parts` to drop). Without it every task
+    is submitted at once.
+    """
     import multiprocessing as mp
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = mp.get_context("spawn")
+    in_flight = len(tasks) if max_scenes is None else workers
+    parts: list[dict | None] = [None] * len(tasks)
     with ctx.Manager() as manager:
         q = manager.Queue()
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futs = [pool.submit(_write_part, i, srcs, split_arg, cfg, str(out), shard_scenes,
-                                None, q) for i, srcs in enumerate(tasks)]
-            while not all(f.done() for f in futs):
+            futs: dict = {}
+            nxt = front = front_scenes = 0
+
+            def fill() -> None:
+                nonlocal nxt
+                while (nxt < len(tasks) and len(futs) < in_flight
+                       and (max_scenes is None or front_scenes < max_scenes)):
+                    futs[nxt] = pool.submit(_write_part, nxt, tasks[nxt], split_arg, cfg,
+                                            str(out), shard_scenes, max_scenes, q)
+                    nxt += 1
+
+            fill()
+            while futs:
                 try:
                     on_msg(*q.get(timeout=0.2))
                 except queue_mod.Empty:
                     pass
+                for i in [i for i, f in futs.items() if f.done()]:
+                    parts[i] = futs.pop(i).result()
+                while front < nxt and parts[front] is not None:
+                    front_scenes += len(parts[front]["ids"])
+                    front += 1
+                fill()
             while True:
                 try:
                     on_msg(*q.get_nowait())
                 except queue_mod.Empty:
                     break
-            return [f.result() for f in futs]
+    return parts[:nxt]  # type: ignore[return-value]
 
 
 def _trim_parts(parts: list[dict], max_scenes: int, out: Path) -> list[dict]:
