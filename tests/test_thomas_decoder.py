@@ -198,3 +198,42 @@ def test_lane_geometry_features():
     torch.testing.assert_close(f[0, :, 3:], torch.tensor([[1.0, 0.0]] * 4))
     empty = lane_point_features(pts, starts[:, :0], dirs[:, :0], length[:, :0], mask[:, :0])
     assert torch.isfinite(empty).all() and (empty[..., 1:] == 0).all()
+
+
+@pytest.mark.parametrize("origin", ["corner", "agent"])
+def test_grid_origin_places_the_agent_on_a_corner_or_a_final_cell_centre(origin):
+    cfg = DecoderConfig(hidden=8, lane_geometry=False, grid_origin=origin)
+    dec = _decoder(cfg)
+    last = cfg.levels - 1
+    ij, ok = dec.cell_of(torch.zeros(1, 2), last)
+    assert bool(ok.all())
+    centre = dec.centres(ij, last)[0]
+    if origin == "corner":  # the paper-implicit layout: the agent on a cell corner
+        assert cfg.grid_low == -96.0
+        np.testing.assert_allclose(centre.numpy(), [0.25, 0.25])
+    else:  # shifted by half a final cell: the agent's position is a cell centre
+        assert cfg.grid_low == -96.0 + 0.25
+        np.testing.assert_allclose(centre.numpy(), [0.0, 0.0], atol=1e-6)
+    # cell_of inverts centres at every level, and the children of a cell lie inside it
+    for level in range(cfg.levels):
+        r = cfg.resolution(level)
+        ij = torch.tensor([[0, 0], [3, 7], [cfg.cells_per_side(level) - 1] * 2])
+        back, inside = dec.cell_of(dec.centres(ij, level), level)
+        assert torch.equal(back, ij) and bool(inside.all())
+        if level < last:
+            kids = ij[:, None] * cfg.factor + dec.child[None]
+            off = dec.centres(kids, level + 1) - dec.centres(ij, level)[:, None]
+            assert float(off.abs().max()) < r / 2
+    # the whole square spans W, starting at grid_low
+    lo = dec.centres(torch.zeros(1, 2, dtype=torch.long), 0)[0] - cfg.resolution(0) / 2
+    np.testing.assert_allclose(lo.numpy(), [cfg.grid_low] * 2)
+
+
+def test_shipped_thomas_checkpoints_keep_the_corner_grid():
+    from predictors.thomas.predictor import ThomasPredictor
+
+    assert DecoderConfig().grid_origin == "corner"
+    p = ThomasPredictor()
+    assert p.model.cfg.decoder.grid_origin == "corner"
+    with pytest.raises(ConfigError, match="grid_origin"):
+        DecoderConfig(grid_origin="middle")

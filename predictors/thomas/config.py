@@ -73,6 +73,14 @@ class DecoderConfig:
             constant-velocity endpoint.
         lane_geometry: also feed each point's distance, signed lateral offset and direction
             relative to the nearest segment of the agent's local lane context.
+        grid_origin: where the agent's current position lies on the grid. ``"corner"`` (the
+            default, every shipped checkpoint): the square is centred on the agent, so with an
+            even number of cells per side the agent sits on a cell corner and the nearest
+            final cell centre is half a final cell away on both axes (0.35 m at 0.5 m): an
+            agent that stands still gets an endpoint 0.35 m away. ``"agent"`` (not in the
+            paper, which does not say): every level is shifted by half a final cell along
+            +x and +y, so the agent's position is a final cell centre; the nesting of the
+            levels is unchanged. A checkpoint records which one it was trained with.
     """
 
     range_m: float = 192.0  # [m]
@@ -90,6 +98,7 @@ class DecoderConfig:
     anchor_scale: float = 20.0  # [m]
     learned_anchors: int = 0
     lane_geometry: bool = True
+    grid_origin: str = "corner"
 
     def __post_init__(self) -> None:
         check_fields(self, DECODER_RULES, (heads_divide("heads", "hidden"), _check_grid))
@@ -108,6 +117,13 @@ class DecoderConfig:
     @property
     def final_resolution(self) -> float:
         return self.resolution(self.levels - 1)
+
+    @property
+    def grid_low(self) -> float:
+        """Agent-frame coordinate [m] of the grid's low edge on both axes: ``-W / 2``, plus
+        half a final cell with ``grid_origin="agent"``."""
+        shift = 0.5 * self.final_resolution if self.grid_origin == "agent" else 0.0
+        return -self.range_m / 2 + shift
 
     def points_per_level(self, refine: tuple[int, ...] | None = None) -> tuple[int, ...]:
         """Points evaluated at each level per agent."""
@@ -317,6 +333,7 @@ DECODER_RULES = {
     "anchor_scale": Real(0.0, 1e4, open_lo=True, unit="[m]"),
     "learned_anchors": Int(0, 64),
     "lane_geometry": Flag(),
+    "grid_origin": OneOf(("corner", "agent")),
 }
 
 #: type and range of every :class:`SamplerConfig` field

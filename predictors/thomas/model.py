@@ -159,12 +159,12 @@ class HeatmapDecoder(nn.Module):
     def centres(self, ij: Tensor, level: int) -> Tensor:
         """Cell centres [m] (agent frame) of integer cells ``ij`` at ``level``."""
         r = self.cfg.resolution(level)
-        return (ij.to(torch.float32) + 0.5) * r - self.cfg.range_m / 2
+        return (ij.to(torch.float32) + 0.5) * r + self.cfg.grid_low
 
     def cell_of(self, xy: Tensor, level: int) -> tuple[Tensor, Tensor]:
         """Integer cell (N, 2) of points ``xy`` (N, 2) at ``level`` and whether it is in range."""
         r = self.cfg.resolution(level)
-        ij = torch.floor((xy + self.cfg.range_m / 2) / r).long()
+        ij = torch.floor((xy - self.cfg.grid_low) / r).long()
         n = self.cfg.cells_per_side(level)
         ok = ((ij >= 0) & (ij < n)).all(-1)
         return ij, ok
