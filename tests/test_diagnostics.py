@@ -131,6 +131,35 @@ def test_real_check_reports_standing_motion():
     assert "| shift-3.0 |" in md and "100.0 % of" in md
 
 
+class _Counting(_Shift):
+    """:class:`_Shift` that counts the snapshots it is asked to predict."""
+
+    def __init__(self, metres: float) -> None:
+        super().__init__(metres)
+        self.name = f"count-{metres}"
+        self.snapshots = 0
+
+    def predict_batch(self, snapshots):
+        self.snapshots += len(snapshots)
+        return super().predict_batch(snapshots)
+
+
+def test_real_check_predicts_each_window_once_and_scores_what_it_diagnoses():
+    """The diagnostics reuse the scoring pass's predictions: one prediction per window (they
+    predicted every window a second time before), the same figures as predicting again."""
+    from thomas_env.data.windows import real_check_scenes
+    from thomas_env.evaluation.benchmark import run_real_check
+    from thomas_env.evaluation.diagnostics import error_bands, standing_motion
+
+    counting = _Counting(3.0)
+    rep = run_real_check([counting])
+    scenes = real_check_scenes()
+    assert counting.snapshots == len(scenes) == rep["cases"]
+    (row,) = rep["results"]
+    assert row["standing_moved_share"] == standing_motion(_Shift(3.0), scenes)["moved_share"]
+    assert row["bands"] == error_bands(_Shift(3.0), scenes)
+
+
 def test_realistic_weights_keep_standing_agents_standing():
     """On the real windows the bundled-data THOMAS moves nearly every standing agent (it never
     saw one); the weights trained on the realistic set move none of them more than 1 m."""

@@ -218,6 +218,26 @@ def test_process_pool_gives_the_sequential_numbers(scenes):
             np.testing.assert_array_equal(a.valid[name], b.valid[name])
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_keep_predictions_returns_what_was_scored(scenes, workers, tmp_path):
+    run = RunOptions(workers=workers, progress=False, keep_predictions=True)
+    res = evaluate(["constant-velocity-v0", "kinematic-ctra-v0"], scenes,
+                   EvaluationConfig(batch_size=3), run)
+    for r, p in zip(res.results, (ConstantVelocityPredictor(), CTRAPredictor()), strict=True):
+        assert r.predictions is not None and len(r.predictions) == len(scenes)
+        want = p.predict_batch([Snapshot.from_scene(s) for s in scenes])
+        for got, exp in zip(r.predictions, want, strict=True):
+            np.testing.assert_array_equal(got.trajectories, exp.trajectories)
+            np.testing.assert_array_equal(got.probabilities, exp.probabilities)
+    plain = evaluate(["constant-velocity-v0"], scenes, run=RunOptions(progress=False))
+    assert plain.results[0].predictions is None
+    assert '"predictions"' not in res.to_json()  # never serialised
+    with pytest.raises(ConfigError, match="keep_predictions"):
+        RunOptions(out_dir=tmp_path, resume=True, keep_predictions=True)
+    with pytest.raises(ConfigError, match="keep_predictions"):
+        RunOptions(keep_predictions="yes")
+
+
 def test_process_pool_keeps_predictor_error_fields(scenes):
     with pytest.raises(PredictorError) as info:
         evaluate([NaNOn()], scenes, EvaluationConfig(batch_size=2),

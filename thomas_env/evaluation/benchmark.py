@@ -250,27 +250,26 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
 
     objs = [make_predictor(p) if isinstance(p, str) else p for p in predictors]
     res = evaluate(objs, scenes, config, RunOptions(
-        progress=run.progress, threads=run.threads,
+        progress=run.progress, threads=run.threads, keep_predictions=True,
         settings={"data": "real-traffic check (Argoverse 2)", "split": "windows"}))
     cfg = EvaluationConfig() if config is None else config
     rows = res.rows()
-    by_name = {getattr(o, "name", None): o for o in objs}
-    snaps = [Snapshot.from_scene(sc, history_steps=cfg.history_steps,
-                                 future_steps=cfg.future_steps) for sc in scenes]
-    for row in rows:
-        obj = by_name.get(row["predictor"])
-        st = {"agents": 0, "mean_m": None, "moved_share": None}
-        bands = None
-        if obj is not None:  # one prediction pass serves both diagnostics
-            preds = obj.predict_batch(snaps)
-            kw = {"history_steps": cfg.history_steps, "future_steps": cfg.future_steps,
-                  "predictions": preds}
-            st = standing_motion(obj, scenes, **kw)
-            bands = error_bands(obj, scenes, k=cfg.metric.k, **kw)
+    for row, pr, obj in zip(rows, res.results, objs, strict=True):
+        # the scoring pass's predictions serve both diagnostics (the same snapshots); a
+        # conditional run scores conditioned predictions of the cases with an ego, so the
+        # diagnostics then predict every window again, unconditioned
+        preds = pr.predictions
+        if cfg.conditional or preds is None or len(preds) != len(scenes):
+            preds = obj.predict_batch([
+                Snapshot.from_scene(sc, history_steps=cfg.history_steps,
+                                    future_steps=cfg.future_steps) for sc in scenes])
+        kw = {"history_steps": cfg.history_steps, "future_steps": cfg.future_steps,
+              "predictions": preds}
+        st = standing_motion(None, scenes, **kw)
         row["standing_agents"] = st["agents"]
         row["standing_moved_m"] = st["mean_m"]
         row["standing_moved_share"] = st["moved_share"]
-        row["bands"] = bands
+        row["bands"] = error_bands(None, scenes, k=cfg.metric.k, **kw)
     return {"source": "Argoverse 2 scenario 0a1e6f0a-1817-4a98-b02e-db8c9327d151 (Austin), "
                       "10 + 30 step windows every 10 steps; CC BY-NC-SA 4.0",
             "cases": len(scenes), "results": rows}

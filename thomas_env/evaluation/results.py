@@ -55,6 +55,9 @@ class PredictorResult:
         num_modes: scene modes L returned by the predictor (largest seen).
         num_agents: (B,) agents per case.
         num_targets: (B,) scored agents per case.
+        predictions: the B predictions (:class:`~thomas_env.datatypes.JointPrediction`, in
+            ``case_ids`` order) with ``RunOptions(keep_predictions=True)``, else None. Not
+            part of any serialisation.
     """
 
     predictor: str
@@ -66,6 +69,7 @@ class PredictorResult:
     num_modes: int
     num_agents: np.ndarray
     num_targets: np.ndarray
+    predictions: tuple | None = None
 
     @property
     def num_cases(self) -> int:
@@ -206,3 +210,4 @@ class ChunkScores:
     num_modes: int
     num_agents: np.ndarray  # (n,)
     num_targets: np.ndarray  # (n,)
+    predictions: tuple | None = None  # (n,) JointPrediction, with keep_predictions

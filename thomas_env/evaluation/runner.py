@@ -205,6 +205,10 @@ class RunOptions:
         force: start over even if ``out_dir`` holds an unfinished run.
         settings: extra entries of ``EvaluationResult.settings`` (e.g. ``data``, ``split``),
             recorded in the run's manifest too.
+        keep_predictions: also return every prediction, as
+            ``PredictorResult.predictions`` (one per case, in ``case_ids`` order), so that
+            diagnostics can reuse them instead of predicting again; they come back from
+            worker processes too. Not with ``resume`` (cases read back from disk have none).
 
     Raises:
         ConfigError: a field out of range or of the wrong type, named
@@ -223,6 +227,7 @@ class RunOptions:
     resume: bool = False
     force: bool = False
     settings: dict = field(default_factory=dict)
+    keep_predictions: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "workers", _at_least("RunOptions.workers", self.workers, 1))
@@ -238,13 +243,16 @@ class RunOptions:
                                   "string or None")
         if not isinstance(self.out_dir, (str, Path, type(None))):
             raise ConfigError(f"RunOptions.out_dir={self.out_dir!r}; must be a path or None")
-        for name in ("progress", "resume", "force"):
+        for name in ("progress", "resume", "force", "keep_predictions"):
             _flag(f"RunOptions.{name}", getattr(self, name))
         if not isinstance(self.settings, dict):
             raise ConfigError(f"RunOptions.settings={self.settings!r}; must be a dict")
         if self.resume and self.out_dir is None:
             raise ConfigError("RunOptions.resume needs an output folder (out_dir / --out) "
                               "holding the run")
+        if self.resume and self.keep_predictions:
+            raise ConfigError("RunOptions.keep_predictions cannot be combined with resume: the "
+                              "cases read back from out_dir have no predictions")
 
     @property
     def resolved_backend(self) -> str:
@@ -301,8 +309,9 @@ def _ego_condition(scene: Scene, future_steps: int) -> Condition:
 
 
 def score_chunk(predictor: Predictor, name: str, scenes: Sequence[Scene],
-                config: EvaluationConfig) -> ChunkScores:
-    """Predict and score one batch of scenes (the unit of work of every back-end)."""
+                config: EvaluationConfig, keep_predictions: bool = False) -> ChunkScores:
+    """Predict and score one batch of scenes (the unit of work of every back-end); with
+    ``keep_predictions`` the scores carry the predictions too."""
     # a predictor that does not read conditions is scored as the unconditional baseline
     conditional = config.conditional and bool(getattr(predictor, "supports_condition", False))
     preds, elapsed = predict_scenes(predictor, name, scenes, history_steps=config.history_steps,
@@ -317,6 +326,7 @@ def score_chunk(predictor: Predictor, name: str, scenes: Sequence[Scene],
         num_modes=max(p.num_modes for p in preds),
         num_agents=np.asarray([s.num_agents for s in scenes], dtype=np.int64),
         num_targets=inputs.target.sum(axis=1).astype(np.int64),
+        predictions=tuple(preds) if keep_predictions else None,
     )
 
 
@@ -357,10 +367,11 @@ def _failure(e: PredictorError) -> tuple:
     return ("error", (e.message, e.predictor, e.case, e.step, e.field))
 
 
-def _worker_task(pi: int, scenes: list[Scene], config: EvaluationConfig) -> tuple:
+def _worker_task(pi: int, scenes: list[Scene], config: EvaluationConfig,
+                 keep: bool = False) -> tuple:
     name, pred = _WORKER_PREDICTORS[pi]
     try:
-        return ("ok", score_chunk(pred, name, scenes, config))
+        return ("ok", score_chunk(pred, name, scenes, config, keep))
     except PredictorError as e:  # keep the fields across the process boundary
         return _failure(e)
 
@@ -519,12 +530,14 @@ def evaluate(
             bar.advance(pi, len(chunks[ci]))
 
         if jobs:
+            keep = run.keep_predictions
             if backend == "sequential":
-                _run_sequential(named, chunks, jobs, config, on_done)
+                _run_sequential(named, chunks, jobs, config, on_done, keep)
             elif backend == "process":
-                _run_process(named, chunks, jobs, config, workers, threads, on_done)
+                _run_process(named, chunks, jobs, config, workers, threads, on_done, keep)
             else:
-                _run_ray(named, chunks, jobs, config, workers, threads, on_done, run.address)
+                _run_ray(named, chunks, jobs, config, workers, threads, on_done, run.address,
+                         keep)
     if store is not None:
         store.complete()
     by_pred = [[parts[(pi, ci)] for ci in range(len(chunks))] for pi in range(len(named))]
@@ -544,6 +557,8 @@ def evaluate(
                 num_modes=max(c.num_modes for c in chunk_scores),
                 num_agents=np.concatenate([c.num_agents for c in chunk_scores]),
                 num_targets=np.concatenate([c.num_targets for c in chunk_scores]),
+                predictions=(tuple(p for c in chunk_scores for p in c.predictions)
+                             if run.keep_predictions else None),
             )
         )
     info = config.settings()
@@ -588,10 +603,10 @@ def _jsonable(d: dict) -> dict:
     return out
 
 
-def _run_sequential(named, chunks, jobs, config, on_done) -> None:
+def _run_sequential(named, chunks, jobs, config, on_done, keep=False) -> None:
     for pi, ci in jobs:
         name, pred = named[pi]
-        on_done(pi, ci, score_chunk(pred, name, chunks[ci], config))
+        on_done(pi, ci, score_chunk(pred, name, chunks[ci], config, keep))
 
 
 def _pickled(named) -> bytes:
@@ -604,7 +619,7 @@ def _pickled(named) -> bytes:
         ) from e
 
 
-def _run_process(named, chunks, jobs, config, workers, threads, on_done) -> None:
+def _run_process(named, chunks, jobs, config, workers, threads, on_done, keep=False) -> None:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
@@ -613,7 +628,7 @@ def _run_process(named, chunks, jobs, config, workers, threads, on_done) -> None
     try:
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                  initializer=_init_worker, initargs=(blob, threads)) as pool:
-            futs = {pool.submit(_worker_task, pi, chunks[ci], config): (pi, ci)
+            futs = {pool.submit(_worker_task, pi, chunks[ci], config, keep): (pi, ci)
                     for pi, ci in jobs}
             try:
                 for fut in as_completed(futs):
@@ -635,10 +650,11 @@ class _RayScorer:
         apply_threads(threads)
         self.named = pickle.loads(blob)
 
-    def score(self, pi: int, ci: int, scenes: list[Scene], config: EvaluationConfig) -> tuple:
+    def score(self, pi: int, ci: int, scenes: list[Scene], config: EvaluationConfig,
+              keep: bool = False) -> tuple:
         name, pred = self.named[pi]
         try:
-            return pi, ci, ("ok", score_chunk(pred, name, scenes, config))
+            return pi, ci, ("ok", score_chunk(pred, name, scenes, config, keep))
         except PredictorError as e:
             return pi, ci, _failure(e)
 
@@ -663,7 +679,8 @@ def ray_init(workers: int, address: str | None = None) -> None:
         raise ConfigError(f"cannot start or join Ray (address {address!r}): {e}") from None
 
 
-def _run_ray(named, chunks, jobs, config, workers, threads, on_done, address=None) -> None:
+def _run_ray(named, chunks, jobs, config, workers, threads, on_done, address=None,
+             keep=False) -> None:
     """Batches as method calls on ``workers`` Ray actors: each actor receives the predictors
     once; results come back (and are reported) as they finish."""
     blob = _pickled(named)
@@ -681,7 +698,7 @@ def _run_ray(named, chunks, jobs, config, workers, threads, on_done, address=Non
             if not todo:
                 break
             pi, ci = todo.pop(0)
-            pending[actor.score.remote(pi, ci, chunks[ci], config)] = actor
+            pending[actor.score.remote(pi, ci, chunks[ci], config, keep)] = actor
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             actor = pending.pop(done[0])
@@ -689,7 +706,7 @@ def _run_ray(named, chunks, jobs, config, workers, threads, on_done, address=Non
             on_done(pi, ci, _unwrap(res))
             if todo:
                 npi, nci = todo.pop(0)
-                pending[actor.score.remote(npi, nci, chunks[nci], config)] = actor
+                pending[actor.score.remote(npi, nci, chunks[nci], config, keep)] = actor
     finally:
         for actor in actors:
             ray.kill(actor)
