@@ -97,7 +97,12 @@ def finetuned(tmp_path_factory):
 def test_init_from_the_shipped_checkpoint_fine_tunes_its_weights(finetuned):
     shipped = load(THOMAS_CHECKPOINT)
     ck = finetuned["ckpt"]
-    assert ck["arch"] == shipped["arch"] == "thomas" and ck["config"] == shipped["config"]
+    assert ck["arch"] == shipped["arch"] == "thomas"
+    # the shipped config, plus the fields added since at the values it loads with
+    from predictors.thomas.config import ThomasConfig
+
+    assert ThomasConfig.from_dict(ck["config"]) == ThomasConfig.from_dict(shipped["config"])
+    assert ck["config"]["decoder"]["grid_origin"] == "corner"
     a, b = ck["state_dict"], shipped["state_dict"]
     assert a.keys() == b.keys()
     assert all(a[k].shape == b[k].shape and a[k].dtype == b[k].dtype for k in b)
@@ -239,3 +244,22 @@ def test_init_under_torchrun(tmp_path):
     a, b = ck["state_dict"], load(acc)["state_dict"]
     for k in b:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_resume_accepts_a_checkpoint_written_before_a_field_existed():
+    """A run started before ``DecoderConfig.grid_origin`` existed resumes: its checkpoint lacks
+    the key, which means the corner grid; any other value is a different model."""
+    from predictors.common.training import _same_config
+    from predictors.thomas.config import ThomasConfig
+    from thomas_env.errors import CheckpointError
+
+    now = ThomasConfig().to_dict()
+    old = {k: (dict(v) if isinstance(v, dict) else v) for k, v in now.items()}
+    del old["decoder"]["grid_origin"]
+    _same_config(old, now, "old.pt")
+    agent = ThomasConfig.from_dict({"decoder": {"grid_origin": "agent"}}).to_dict()
+    with pytest.raises(CheckpointError, match="decoder.grid_origin"):
+        _same_config(old, agent, "old.pt")
+    with pytest.raises(CheckpointError, match="missing from the checkpoint"):
+        del old["decoder"]["hidden"]
+        _same_config(old, now, "old.pt")

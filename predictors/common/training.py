@@ -932,11 +932,25 @@ def _format_epoch(rec: dict) -> str:
     return " ".join(parts)
 
 
+#: model-config fields added after checkpoints without them were written, with the value such a
+#: checkpoint loads with (its dataclass default): a resumed checkpoint that lacks one is the
+#: same config as a model that has this value there (matched on the last dotted components)
+LEGACY_DEFAULTS = {"decoder.grid_origin": "corner"}
+
+
+def _legacy_default(name: str, value) -> bool:
+    return any((name == k or name.endswith("." + k)) and value == v
+               for k, v in LEGACY_DEFAULTS.items())
+
+
 def _same_config(got: dict, want: dict, source: str, prefix: str = "") -> None:
-    """Raise CheckpointError naming the first config key that differs."""
+    """Raise CheckpointError naming the first config key that differs (a key of
+    :data:`LEGACY_DEFAULTS` missing from the checkpoint counts as its legacy value)."""
     for key in sorted(set(got) | set(want)):
         name = f"{prefix}{key}"
         if key not in got:
+            if _legacy_default(name, want[key]):
+                continue
             raise CheckpointError(f"{source}: config key {name!r} missing from the checkpoint")
         if key not in want:
             raise CheckpointError(f"{source}: unexpected config key {name!r} in the checkpoint")
