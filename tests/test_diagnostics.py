@@ -304,3 +304,58 @@ def test_real_check_and_evaluate_report_bands(capsys):
                  "--json", "--no-progress"]) == 0
     got = json.loads(capsys.readouterr().out)
     assert got["bands"]["constant-velocity-v0"]["agents"] > 0
+
+
+def test_miss_groups_are_smr_s_misses_split_by_group():
+    """miss_groups counts the misses SMR takes: its SMR equals the metric's; the groups cover
+    every scored agent; the standing group is standing_motion's; every-mode misses are a
+    subset of the best mode's; the real check reports it per predictor."""
+    from thomas_env.data.windows import real_check_scenes
+    from thomas_env.evaluation import EvaluationConfig, RunOptions, evaluate
+    from thomas_env.evaluation.benchmark import run_real_check
+    from thomas_env.evaluation.diagnostics import MISS_GROUPS, miss_groups, standing_motion
+    from thomas_env.predictor import make_predictor
+
+    scenes = real_check_scenes()
+    rep = run_real_check(["constant-velocity-v0", "kinematic-ctra-v0"])
+    for row in rep["results"]:
+        got = row["misses"]
+        p = make_predictor(row["predictor"])
+        assert got == miss_groups(p, scenes)
+        assert got["SMR"] == pytest.approx(row["SMR"], abs=1e-12)
+        assert tuple(got["groups"]) == MISS_GROUPS
+        assert sum(g["agents"] for g in got["groups"].values()) == got["agents"] > 50
+        assert got["groups"]["standing"]["agents"] == standing_motion(p, scenes)["agents"]
+        for g in got["groups"].values():
+            assert 0 <= g["all_modes_missed"] <= g["best_mode_missed"] <= g["agents"]
+    cv, ctra = (r["misses"]["groups"] for r in rep["results"])
+    # one mode: the best mode is the only one, so its misses are every mode's
+    assert all(g["best_mode_missed"] == g["all_modes_missed"] for g in cv.values())
+    # CTRA's braking / accelerating modes reach moving agents that constant velocity misses
+    assert ctra["moving"]["all_modes_missed"] < cv["moving"]["all_modes_missed"]
+    # a prediction that moves every agent 3 m in its only mode misses every standing agent
+    far = miss_groups(_Moved(3.0), scenes)
+    assert far["groups"]["standing"]["best_mode_missed"] == far["groups"]["standing"]["agents"]
+    res = evaluate([_Moved(3.0)], scenes, EvaluationConfig(), RunOptions(progress=False))
+    assert far["SMR"] == pytest.approx(res.rows()[0]["SMR"], abs=1e-12)
+    assert miss_groups(_Moved(3.0), scenes[:0]) == {
+        "cases": 0, "agents": 0, "SMR": None,
+        "groups": {g: {"agents": 0, "best_mode_missed": 0, "all_modes_missed": 0}
+                   for g in MISS_GROUPS}}
+
+
+class _Moved(Predictor):
+    """One mode: every agent ``metres`` along +x from its last position, at every step."""
+
+    num_modes = 1
+
+    def __init__(self, metres: float) -> None:
+        self.metres = metres
+        self.name = f"moved-{metres}"
+
+    def predict(self, snapshot: Snapshot) -> JointPrediction:
+        h = snapshot.history
+        last = np.stack([h.x[:, -1], h.y[:, -1]], axis=1)
+        tr = np.repeat(last[None, :, None, :], 30, axis=2)
+        tr[0, :, :, 0] += self.metres
+        return JointPrediction(trajectories=tr, probabilities=np.array([1.0]))

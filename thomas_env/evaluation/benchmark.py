@@ -228,9 +228,11 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
         ``{"skipped": reason}``. Each row also has ``standing_agents``, ``standing_moved_m``
         and ``standing_moved_share``: the scored agents that stood still in their history and
         how far the top scene mode moves them
-        (:func:`thomas_env.evaluation.diagnostics.standing_motion`), and ``bands``: minFDE by
+        (:func:`thomas_env.evaluation.diagnostics.standing_motion`), ``bands``: minFDE by
         speed and by distance from the lane graph
-        (:func:`thomas_env.evaluation.diagnostics.error_bands`).
+        (:func:`thomas_env.evaluation.diagnostics.error_bands`), and ``misses``: the agents the
+        best scene mode misses and those every mode misses, standing, slow and moving
+        (:func:`thomas_env.evaluation.diagnostics.miss_groups`).
     """
     from thomas_env.data.windows import real_check_dir, real_check_scenes
 
@@ -245,7 +247,7 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
         note(f"real-traffic check: {len(predictors)} predictor(s) on {len(scenes)} Argoverse 2 "
              "window(s)")
     from thomas_env.datatypes import Snapshot
-    from thomas_env.evaluation.diagnostics import error_bands, standing_motion
+    from thomas_env.evaluation.diagnostics import error_bands, miss_groups, standing_motion
     from thomas_env.predictor import make_predictor
 
     objs = [make_predictor(p) if isinstance(p, str) else p for p in predictors]
@@ -270,6 +272,8 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
         row["standing_moved_m"] = st["mean_m"]
         row["standing_moved_share"] = st["moved_share"]
         row["bands"] = error_bands(None, scenes, k=cfg.metric.k, **kw)
+        row["misses"] = miss_groups(None, scenes, k=cfg.metric.k, miss=cfg.metric.miss,
+                                    miss_speed=cfg.metric.miss_speed, **kw)
     return {"source": "Argoverse 2 scenario 0a1e6f0a-1817-4a98-b02e-db8c9327d151 (Austin), "
                       "10 + 30 step windows every 10 steps; CC BY-NC-SA 4.0",
             "cases": len(scenes), "results": rows}

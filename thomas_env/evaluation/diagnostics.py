@@ -9,6 +9,11 @@
 * :func:`standing_motion`: how far a predictor moves the agents that stood still for their
   whole history (parked and queued cars): the most probable scene mode's displacement at the
   horizon. Real scenes are full of them; a model trained on moving traffic only moves them.
+* :func:`error_bands`: minFDE by speed, by distance from the lane graph and by what the agent
+  did next.
+* :func:`miss_groups`: which scored agents SMR's best scene mode misses (standing, slow,
+  moving), against those that every mode misses: whether a gap is marginal coverage or the
+  combination of the agents' modes into scene modes.
 """
 
 from __future__ import annotations
@@ -216,6 +221,78 @@ def error_bands(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
     return {"agents": int(r.shape[0]), "minFDE": float(r[:, 2].mean()) if r.size else None,
             "speed": bands(0, speed_bands), "lane_distance": bands(1, lane_bands),
             "progress": bands(3, progress_bands)}
+
+
+#: [m/s] scored agents slower than this at the current step (and not standing) are "slow"
+SLOW_SPEED = 1.0
+#: the groups of :func:`miss_groups`, in output order
+MISS_GROUPS = ("standing", "slow", "moving")
+
+
+def miss_groups(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
+                miss: str = "interaction", miss_speed: str = "own",
+                still: float = STANDING_RADIUS, slow: float = SLOW_SPEED,
+                history_steps: int | None = None, future_steps: int | None = None,
+                batch_size: int = 64, predictions: Sequence | None = None) -> dict:
+    """The scored agents that the best scene mode misses, by group, beside those that every
+    mode misses.
+
+    Per case the best scene mode is the one SMR takes: the valid mode (of the first ``k``,
+    most probable first) with the fewest missed scored agents, the more probable one on a tie.
+    Misses are SMR's own (:func:`thomas_env.metrics.agent_misses`: the ``miss`` test at the
+    horizon, an agent without a forecast always missed). A scored agent is ``standing`` when it
+    was present at two or more history steps, none further than ``still`` [m] from its current
+    position (as :func:`standing_motion`), else ``slow`` below ``slow`` [m/s] at the current
+    step, else ``moving``. An agent missed by the best mode but not by every mode is one the
+    predictor had in some mode and the scene-level combination dropped.
+
+    Args:
+        predictor, predictions, history_steps, future_steps, batch_size: as for
+            :func:`standing_motion`.
+        scenes: scenes whose current step is the last history step, with the logged future.
+        k, miss, miss_speed: the metric protocol (:class:`~thomas_env.metrics.MetricConfig`).
+        still: standing radius [m]. slow: speed below which a moving agent is slow [m/s].
+
+    Returns:
+        ``{"cases": scored cases, "agents": scored agents, "SMR": mean of the cases' best-mode
+        miss fractions (equal to the SMR metric), "groups": {group: {"agents",
+        "best_mode_missed", "all_modes_missed"}}}`` with the groups of :data:`MISS_GROUPS`.
+    """
+    from thomas_env.datatypes.prediction import FUTURE_STEPS
+    from thomas_env.metrics import MetricConfig, agent_misses, build_inputs
+
+    snaps, preds = _predicted(predictor, scenes, history_steps, future_steps, batch_size,
+                              predictions)
+    fs = FUTURE_STEPS if future_steps is None else int(future_steps)
+    groups = {g: {"agents": 0, "best_mode_missed": 0, "all_modes_missed": 0}
+              for g in MISS_GROUPS}
+    fractions: list[float] = []
+    if scenes:
+        inputs = build_inputs(list(scenes), list(preds), future_steps=fs, k=k)
+        m, mv, scored = agent_misses(inputs, MetricConfig(k=k, miss=miss,
+                                                          miss_speed=miss_speed))
+        for b, snap in enumerate(snaps):
+            agents = np.flatnonzero(scored[b])
+            if agents.size == 0 or not mv[b].any():
+                continue
+            mb = m[b][mv[b]][:, agents]  # (valid modes, scored agents)
+            best = int(np.argmin(mb.sum(1)))
+            fractions.append(float(mb[best].mean()))
+            h = snap.history
+            for j, a in enumerate(agents):
+                v = h.valid[a]
+                x, y = h.x[a][v], h.y[a][v]
+                if v[-1] and v.sum() >= 2 and np.hypot(x - x[-1], y - y[-1]).max() <= still:
+                    g = "standing"
+                elif np.hypot(h.vx[a, -1], h.vy[a, -1]) < slow:
+                    g = "slow"
+                else:
+                    g = "moving"
+                groups[g]["agents"] += 1
+                groups[g]["best_mode_missed"] += int(mb[best, j])
+                groups[g]["all_modes_missed"] += int(mb[:, j].all())
+    return {"cases": len(fractions), "agents": sum(g["agents"] for g in groups.values()),
+            "SMR": float(np.mean(fractions)) if fractions else None, "groups": groups}
 
 
 def _predicted(predictor, scenes: Sequence, history_steps: int | None,

@@ -395,6 +395,26 @@ def min_sfde(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     return _finish(_min_over_modes(per, mv), _base_valid(inputs, config) & (na > 0))
 
 
+def agent_misses(inputs: MetricInputs, config: MetricConfig | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The per-agent misses that MR, SMR and cSMR count (for diagnostics).
+
+    Returns:
+        ``(miss, mode_valid, scored)``: (B, Kc, N) bool, mode k misses scored agent n (an
+        agent without a forecast misses in every mode; False for agents that are not scored);
+        (B, Kc) bool, the modes used (the first ``config.k`` valid slots); (B, N) bool, the
+        scored agents. SMR of case b is ``min`` over its valid modes of
+        ``miss[b, k].sum() / scored[b].sum()``.
+    """
+    config = MetricConfig() if config is None else config
+    try:
+        _, mv = _modes(inputs, config)
+        scored = _scored(inputs)
+        return _misses(inputs, config) & scored[:, None], mv, scored
+    finally:
+        _forget(inputs)
+
+
 def scene_miss_rate(inputs: MetricInputs, config: MetricConfig) -> MetricValue:
     """SMR_K [minJointMR]: min over modes of the fraction of scored agents missed."""
     _, mv = _modes(inputs, config)
