@@ -306,6 +306,25 @@ def test_real_check_and_evaluate_report_bands(capsys):
     assert got["bands"]["constant-velocity-v0"]["agents"] > 0
 
 
+def test_evaluate_bands_reuse_the_scored_predictions(capsys):
+    """evaluate --bands predicts each case once (the bands used to predict every case a second
+    time) and gives the bands of predicting again."""
+    import thomas_env
+    from thomas_env.data import select_scenes
+    from thomas_env.evaluation.diagnostics import error_bands
+
+    counting = _Counting(3.0)
+    thomas_env.register_predictor("count-bands-v0", entry_point=lambda: counting,
+                                  override=True)
+    assert main(["evaluate", "-p", "count-bands-v0", "--max-cases", "6", "--bands", "--json",
+                 "--no-progress"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert counting.snapshots == 6
+    want = error_bands(_Shift(3.0), select_scenes(split="val", max_cases=6))
+    (name,) = got["bands"]
+    assert got["bands"][name] == json.loads(json.dumps(want))
+
+
 def test_miss_groups_are_smr_s_misses_split_by_group():
     """miss_groups counts the misses SMR takes: its SMR equals the metric's; the groups cover
     every scored agent; the standing group is standing_motion's; every-mode misses are a

@@ -184,10 +184,12 @@ def check_out_dir(out: Path | None, option: str = "--out") -> None:
 
 
 def _run_and_report(predictors: list, scenes: list, config, run, *, json_out: bool,
-                    by_scenario: bool = False, extra: dict | None = None) -> None:
+                    by_scenario: bool = False, extra: dict | None = None,
+                    after=None) -> None:
     """Evaluate (``config``: :class:`~thomas_env.evaluation.EvaluationConfig`, ``run``:
     :class:`~thomas_env.evaluation.RunOptions`, whose ``settings`` name the data), print the
-    notes on stderr, write ``run.out_dir`` and print the table (or ``--json``)."""
+    notes on stderr, write ``run.out_dir`` and print the table (or ``--json``). ``after``:
+    optional ``after(result) -> dict`` of further entries, merged into ``extra``."""
     import json
 
     from thomas_env.evaluation import evaluate, rich_table, write_result
@@ -196,6 +198,8 @@ def _run_and_report(predictors: list, scenes: list, config, run, *, json_out: bo
     _err(f"evaluating {len(predictors)} predictor(s) on {len(scenes)} case(s) from "
          f"{run.settings.get('data')}")
     result = evaluate(predictors, scenes, config, run)
+    if after is not None:
+        extra = {**(extra or {}), **after(result)}
     if result.settings.get("resumed_cases"):
         _err(f"resumed: {result.settings['resumed_cases']} case result(s) read back from "
              f"{result.settings['run_folder']}")
@@ -390,20 +394,32 @@ def register(app: typer.Typer) -> None:
                                     for s in seeds))]
         scenes, where = load_eval_scenes(data, split, max_cases)
         extra = None
+        after = None
+        run = replace(run, settings={"data": where, "split": split})
         if bands:
             from thomas_env.evaluation.diagnostics import error_bands
             from thomas_env.predictor import make_predictor, place_predictor
 
             preds = [make_predictor(p) if isinstance(p, str) else p for p in preds]
             _err(f"--bands: minFDE by speed and by lane distance, {len(preds)} predictor(s)")
-            extra = {"bands": {}}
-            for p in preds:
-                extra["bands"][getattr(p, "name", type(p).__name__)] = error_bands(
-                    place_predictor(p, dev, prec), scenes, k=k, history_steps=history_steps,
-                    future_steps=future_steps, batch_size=batch_size)
-        _run_and_report(preds, scenes, config,
-                        replace(run, settings={"data": where, "split": split}),
-                        json_out=json_out, by_scenario=by_scenario, extra=extra)
+            band_kw = {"k": k, "history_steps": history_steps, "future_steps": future_steps,
+                       "batch_size": batch_size}
+            names = [getattr(p, "name", type(p).__name__) for p in preds]
+            if conditional or run.resume:
+                # conditioned predictions (or cases read back from disk): predict unconditioned
+                extra = {"bands": {n: error_bands(place_predictor(p, dev, prec), scenes,
+                                                  **band_kw)
+                                   for n, p in zip(names, preds, strict=True)}}
+            else:
+                # the scoring pass's predictions serve the bands (one prediction per case)
+                run = replace(run, keep_predictions=True)
+
+                def after(result) -> dict:
+                    return {"bands": {n: error_bands(None, scenes, predictions=r.predictions,
+                                                     **band_kw)
+                                      for n, r in zip(names, result.results, strict=True)}}
+        _run_and_report(preds, scenes, config, run, json_out=json_out,
+                        by_scenario=by_scenario, extra=extra, after=after)
 
     @app.command("benchmark")
     def benchmark_cmd(
