@@ -261,7 +261,7 @@ def run_real_check(predictors, config: EvaluationConfig | None = None,
         # conditional run scores conditioned predictions of the cases with an ego, so the
         # diagnostics then predict every window again, unconditioned
         preds = pr.predictions
-        if cfg.conditional or preds is None or len(preds) != len(scenes):
+        if cfg.conditional:
             preds = obj.predict_batch([
                 Snapshot.from_scene(sc, history_steps=cfg.history_steps,
                                     future_steps=cfg.future_steps) for sc in scenes])

@@ -107,17 +107,24 @@ def standing_motion(predictor: Predictor | None, scenes: Sequence, *,
         h = snap.history
         scored = np.asarray(snap.tracks_to_predict, dtype=bool)
         for a in np.flatnonzero(scored & h.valid[:, -1]):
-            v = h.valid[a]
-            if v.sum() < 2:
-                continue
-            x, y = h.x[a][v], h.y[a][v]
-            if np.hypot(x - x[-1], y - y[-1]).max() > still:
+            if not _stands(h, a, still):
                 continue
             end = np.asarray(pred.trajectories)[top, a, -1]
-            dist.append(float(np.hypot(end[0] - x[-1], end[1] - y[-1])))
+            dist.append(float(np.hypot(end[0] - h.x[a, -1], end[1] - h.y[a, -1])))
     d = np.asarray(dist)
     return {"agents": int(d.size), "mean_m": float(d.mean()) if d.size else None,
             "moved_share": float((d > moved).mean()) if d.size else None}
+
+
+def _stands(h, a: int, still: float) -> bool:
+    """Whether agent ``a`` of history ``h`` stood still: present at the current step and at
+    least one earlier step, no present position further than ``still`` [m] from the current
+    one (:func:`standing_motion`, :func:`miss_groups`)."""
+    v = h.valid[a]
+    if not v[-1] or v.sum() < 2:
+        return False
+    x, y = h.x[a][v], h.y[a][v]
+    return bool(np.hypot(x - x[-1], y - y[-1]).max() <= still)
 
 
 #: [m/s] speed bands of :func:`error_bands` (the last observed step's speed)
@@ -241,8 +248,8 @@ def miss_groups(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
     most probable first) with the fewest missed scored agents, the more probable one on a tie.
     Misses are SMR's own (:func:`thomas_env.metrics.agent_misses`: the ``miss`` test at the
     horizon, an agent without a forecast always missed). A scored agent is ``standing`` when it
-    was present at two or more history steps, none further than ``still`` [m] from its current
-    position (as :func:`standing_motion`), else ``slow`` below ``slow`` [m/s] at the current
+    is present at the current step and at least one earlier history step, none further than
+    ``still`` [m] from its current position (as :func:`standing_motion`), else ``slow`` below ``slow`` [m/s] at the current
     step, else ``moving``. An agent missed by the best mode but not by every mode is one the
     predictor had in some mode and the scene-level combination dropped.
 
@@ -280,9 +287,7 @@ def miss_groups(predictor: Predictor | None, scenes: Sequence, *, k: int = 6,
             fractions.append(float(mb[best].mean()))
             h = snap.history
             for j, a in enumerate(agents):
-                v = h.valid[a]
-                x, y = h.x[a][v], h.y[a][v]
-                if v[-1] and v.sum() >= 2 and np.hypot(x - x[-1], y - y[-1]).max() <= still:
+                if _stands(h, a, still):
                     g = "standing"
                 elif np.hypot(h.vx[a, -1], h.vy[a, -1]) < slow:
                     g = "slow"
