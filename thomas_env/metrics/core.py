@@ -402,8 +402,8 @@ def agent_misses(inputs: MetricInputs, config: MetricConfig | None = None
     Returns:
         ``(miss, mode_valid, scored)``: (B, Kc, N) bool, mode k misses scored agent n (an
         agent without a forecast misses in every mode; False for agents that are not scored);
-        (B, Kc) bool, the modes used (the first ``config.k`` valid slots); (B, N) bool, the
-        scored agents. SMR of case b is ``min`` over its valid modes of
+        (B, Kc) bool, which of the first Kc = min(``config.k``, K) mode slots are valid;
+        (B, N) bool, the scored agents. SMR of case b is ``min`` over its valid modes of
         ``miss[b, k].sum() / scored[b].sum()``.
     """
     config = MetricConfig() if config is None else config
