@@ -323,3 +323,62 @@ def test_package_loader_reads_av2(av2_scenario_dir):
     assert len(scenes) == 1 and scenes[0].num_agents == 58
     assert (report.format, report.agents, report.rows_read, report.rows_loaded) == (
         "av2", 58, 2434, 2434)
+
+
+def _av2_root(tmp_path: Path, src: Path, splits: dict[str, int]) -> Path:
+    """An Argoverse 2 download's layout: ``<split>/<scenario folder>`` (copies of ``src``)."""
+    root = tmp_path / "av2"
+    for split, n in splits.items():
+        for i in range(n):
+            shutil.copytree(src, root / split / f"{SCENARIO_ID[:-1]}{i}")
+    return root
+
+
+@pytest.mark.parametrize("fmt", ["auto", "av2"])
+def test_av2_root_reads_the_split_folder_only(tmp_path, av2_scenario_dir, fmt):
+    """An Argoverse 2 root (train/, val/, test/ of scenario folders): ``split`` picks the
+    folder, as for an INTERACTION root; the other splits are never read with it."""
+    from thomas_env.data import load_scenes
+
+    root = _av2_root(tmp_path, av2_scenario_dir, {"train": 2, "val": 1, "test": 1})
+    for split, n in (("train", 2), ("val", 1), ("test", 1)):
+        scenes = load_scenes(root, split=split, format=fmt)
+        assert len(scenes) == n
+        assert {s.source.split for s in scenes} == {split}
+
+
+def test_av2_root_without_the_split_is_an_error(tmp_path, av2_scenario_dir):
+    from thomas_env.data import load_scenes
+
+    root = _av2_root(tmp_path, av2_scenario_dir, {"val": 1})
+    with pytest.raises(DataError, match="without a folder for split 'train'.*it has val") as e:
+        load_scenes(root, split="train")
+    assert e.value.field == "split"
+    (root / "train").mkdir()
+    with pytest.raises(DataError, match="no .csv case files nor Argoverse 2 scenarios"):
+        load_scenes(root, split="train")
+
+
+def test_a_folder_of_scenario_folders_is_still_read_whole(tmp_path, av2_scenario_dir):
+    from thomas_env.data import av2_scenario_files, load_scenes
+
+    root = tmp_path / "mine"
+    for i in range(2):
+        shutil.copytree(av2_scenario_dir, root / f"s{i}")
+    assert len(av2_scenario_files(root, "val")) == 2
+    assert len(load_scenes(root, split="val")) == 2
+
+
+def test_cache_tasks_of_an_av2_root_hold_the_split_only(tmp_path, av2_scenario_dir):
+    """``preprocess --data ROOT --split val`` of an Argoverse 2 root caches val alone (it
+    used to take every scenario below the root: train and test mixed into the cache)."""
+    from predictors.common.cache import cache_sources
+
+    root = _av2_root(tmp_path, av2_scenario_dir, {"train": 2, "val": 1})
+    tasks, split = cache_sources(str(root), "val")
+    files = [Path(f) for t in tasks for f in t]
+    assert split is None and len(files) == 1 and files[0].parent.parent.name == "val"
+    tasks, _ = cache_sources(str(root), "train")
+    assert sum(len(t) for t in tasks) == 2
+    with pytest.raises(DataError, match="without a folder for split 'test'"):
+        cache_sources(str(root), "test")

@@ -206,11 +206,13 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
     """The independent loading tasks of ``data`` / ``split`` and the ``split`` to pass to
     :func:`thomas_env.data.load_scenes` for each (None: the task is a file or a scenario).
 
-    An INTERACTION-layout root gives one task per case/track file of its split folder, a
-    folder of Argoverse 2 scenarios one task per 64 scenarios; anything else one task. The
-    scenes come out in the order :func:`thomas_env.data.load_scenes` gives them.
+    An INTERACTION-layout root gives one task per case/track file of its split folder, the
+    Argoverse 2 scenarios that :func:`thomas_env.data.av2_scenario_files` finds (those of the
+    split's folder of an Argoverse 2 root, never the other splits) one task per 64 scenarios;
+    anything else one task. The scenes come out in the order
+    :func:`thomas_env.data.load_scenes` gives them.
     """
-    from thomas_env.data import SPLIT_FOLDERS
+    from thomas_env.data import SPLIT_FOLDERS, av2_scenario_files
     from thomas_env.data._csv import glob_csv
 
     if data in (None, "", "default"):
@@ -229,8 +231,7 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
                 if files:
                     return [[str(f)] for f in files], None
                 break
-        parquets = sorted(root.glob("scenario_*.parquet")) or sorted(
-            root.rglob("scenario_*.parquet"))
+        parquets = av2_scenario_files(root, split)
         if parquets:
             return [[str(q) for q in parquets[i:i + 64]]
                     for i in range(0, len(parquets), 64)], None

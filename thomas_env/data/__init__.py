@@ -22,7 +22,9 @@ What a path may be (``format="auto"`` decides by name and header):
   ``maps/<scenario>.osm`` (or ``.osm_xy``); a root with ``maps/`` and recorded track files one
   or two folders down (``recorded_trackfiles/<scenario>/vehicle_tracks_NNN.csv``) instead of
   split folders; a folder of case files or of track files;
-* an Argoverse 2 scenario folder or ``scenario_<id>.parquet``, or a folder of scenario folders;
+* an Argoverse 2 scenario folder or ``scenario_<id>.parquet``, a folder of scenario folders,
+  or an Argoverse 2 root (``train/``, ``val/``, ``test/`` of scenario folders): ``split``
+  picks the folder, as for INTERACTION (:func:`av2_scenario_files`);
 * a map alone (``.osm`` / ``.osm_xy``): no scenes, the report counts its lanelets;
 * ``None``: the bundled default data (``scenarios.default_data_dir()``, same layout as a v1.2
   root).
@@ -53,6 +55,8 @@ from thomas_env.errors import ConfigError, DataError
 
 __all__ = [
     "FORMATS",
+    "SPLIT_FOLDERS",
+    "av2_scenario_files",
     "LoadReport",
     "default_data_dir",
     "load_dataset",
@@ -78,6 +82,50 @@ SPLIT_FOLDERS = {
                          "test_conditional_multi_agent", "test_conditional"),
 }
 
+
+
+def _split_dirs(root: Path, split: str) -> list[Path]:
+    """The folders of ``root`` that :data:`SPLIT_FOLDERS` names for ``split``, in order."""
+    return [root / n for n in SPLIT_FOLDERS.get(split, (split,)) if (root / n).is_dir()]
+
+
+def _has_scenarios(folder: Path) -> bool:
+    return next(folder.rglob("scenario_*.parquet"), None) is not None
+
+
+def av2_scenario_files(root: str | Path, split: str = "val", *,
+                       csv_wins: bool = True) -> list[Path]:
+    """The Argoverse 2 scenario files that :func:`load_scenes` reads from folder ``root`` for
+    ``split``, in load order (sorted paths); ``[]`` when it reads none there.
+
+    * ``scenario_<id>.parquet`` directly in ``root`` (a scenario folder): those;
+    * ``root`` has the split's folder (``val/``, ``train/``, ``test/``; :data:`SPLIT_FOLDERS`):
+      the scenarios anywhere below it (the layout of the Argoverse 2 download), unless
+      ``csv_wins`` and it holds ``.csv`` files (an INTERACTION root: ``[]``);
+    * otherwise every scenario below ``root`` (a folder of scenario folders), unless ``root``
+      has split folders of other splits that hold scenarios (an Argoverse 2 root without this
+      split: an error, never every split at once).
+
+    Raises:
+        DataError: an Argoverse 2 root without a folder for ``split``.
+    """
+    root = Path(root)
+    direct = sorted(root.glob("scenario_*.parquet"))
+    if direct:
+        return direct
+    dirs = _split_dirs(root, split)
+    if dirs:
+        if csv_wins and glob_csv(dirs[0]):
+            return []
+        return sorted(dirs[0].rglob("scenario_*.parquet"))
+    others = sorted({d.name for name in SPLIT_FOLDERS for d in _split_dirs(root, name)
+                     if _has_scenarios(d)})
+    if others:
+        raise DataError(
+            f"an Argoverse 2 root without a folder for split {split!r} (looked for "
+            f"{', '.join(SPLIT_FOLDERS.get(split, (split,)))}; it has {', '.join(others)}): "
+            "pass --split with one of those", file=root, field="split")
+    return sorted(root.rglob("scenario_*.parquet"))
 
 def spread_subset(scenes, n: int) -> list[Scene]:
     """``n`` of ``scenes`` evenly spread over the sequence (``max(1, n)``; all when ``n`` is at
@@ -347,31 +395,30 @@ class _Loader:
     # -- folders -------------------------------------------------------------------------
 
     def split_folder(self, root: Path) -> Path | None:
-        names = SPLIT_FOLDERS.get(self.split, (self.split,))
-        for n in names:
-            if (root / n).is_dir():
-                return root / n
-        return None
+        dirs = _split_dirs(root, self.split)
+        return dirs[0] if dirs else None
 
     def load_dir(self, p: Path) -> None:
-        parquets = sorted(p.glob("scenario_*.parquet"))
-        # an INTERACTION root's split folder wins over Argoverse 2 scenarios further down (a
-        # folder may hold both, e.g. Argoverse 2 scenarios in a sub-folder beside val/)
-        split_dir = self.split_folder(p) if self.fmt in ("auto", "interaction") else None
-        if not parquets and split_dir is None and self.fmt in ("auto", "av2"):
-            parquets = sorted(p.rglob("scenario_*.parquet"))
-        if parquets and self.fmt in ("auto", "av2"):
-            self.load_av2(parquets)
-            return
-        if self.fmt == "av2":
-            raise DataError("no scenario_<id>.parquet in this folder", file=p, field="path")
+        if self.fmt in ("auto", "av2"):
+            # an INTERACTION root's split folder of .csv files wins over Argoverse 2 scenarios
+            # further down (a folder may hold both, e.g. scenarios in a sub-folder beside val/);
+            # an Argoverse 2 root's split folder is read alone, never the other splits
+            parquets = av2_scenario_files(p, self.split, csv_wins=self.fmt == "auto")
+            if parquets:
+                self.load_av2(parquets)
+                return
+            if self.fmt == "av2":
+                where = self.split_folder(p)
+                raise DataError("no scenario_<id>.parquet in this folder",
+                                file=where if where is not None else p, field="path")
         maps_dir = p / "maps" if (p / "maps").is_dir() else None
         folder = self.split_folder(p)
         if folder is not None:
             files = glob_csv(folder)
             if not files:
-                raise DataError(f"no .csv case files in the {folder.name}/ folder", file=folder,
-                                field="split")
+                also = "" if self.fmt == "interaction" else " nor Argoverse 2 scenarios"
+                raise DataError(f"no .csv case files{also} in the {folder.name}/ folder",
+                                file=folder, field="split")
             for f in files:
                 self.load_case_file(f, maps_dir)
             return
