@@ -71,6 +71,28 @@ def test_train_without_a_val_split_notes_it(data_root, tmp_path, capsys):
     assert "thomas-v0: 1 epochs" in captured.out
 
 
+
+def test_train_never_validates_on_its_training_files_unasked(data_root, tmp_path, capsys):
+    """A single case file (likewise recorded track files) has no split: its 'val' split is the
+    training file, so train leaves validation out, saying so; --val-data naming the same
+    data validates, with a warning that the figures are not held out."""
+    case_file = data_root / "train" / "synthetic_train.csv"
+    args = ["train", "--predictor", "scalar-marginal-v0", "--data", str(case_file), "--epochs",
+            "1", "--threads", "1", "--quiet", "--json", "--out", str(tmp_path / "m.pt")]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    assert "has no separate 'val' split" in captured.err
+    assert json.loads(captured.out)["val_scenes"] == 0
+    assert main(args + ["--val-data", str(case_file)]) == 0
+    captured = capsys.readouterr()
+    assert "shares 1 file(s) with the training data" in captured.err
+    assert json.loads(captured.out)["val_scenes"] == 3
+    # a root with split folders validates on its val split, without a note
+    assert main(args[:4] + [str(data_root)] + args[5:]) == 0
+    captured = capsys.readouterr()
+    assert "no separate" not in captured.err and "shares" not in captured.err
+    assert json.loads(captured.out)["val_scenes"] == 2
+
 def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):
     assert main(["train", "--predictor", "nope-v0", "--data", str(data_root)]) == 2
     assert "no trainer for predictor 'nope-v0'" in capsys.readouterr().err

@@ -159,6 +159,27 @@ def _load(data: str | None, split: str, max_scenes: int | None) -> list:
     return list(load_scenes(path, split=split, max_cases=max_scenes))
 
 
+def _shared_files(train: tuple[str | None, str], val: tuple[str | None, str]) -> list[str]:
+    """The files that the training data and the validation data both read (resolved paths,
+    sorted): ``train`` and ``val`` are ``(data, split)`` as ``--data``/``--split`` give them.
+
+    Files are what :func:`predictors.common.cache.cache_sources` resolves: a split folder's
+    files, Argoverse 2 scenarios, or else the path itself (recorded track files and single
+    case files have no splits, so both splits read them whole). Empty when either side does
+    not resolve (its loading reports that).
+    """
+    from predictors.common.cache import cache_sources
+
+    def files(data, split) -> set[str]:
+        tasks, _ = cache_sources(None if data in (None, "", "default") else data, split)
+        return {str(Path(f).resolve()) for t in tasks for f in t}
+
+    try:
+        return sorted(files(*train) & files(*val))
+    except DataError:
+        return []
+
+
 def _takes(fn, name: str) -> bool:
     """Whether ``fn`` accepts the keyword ``name`` (by name or through ``**kwargs``)."""
     import inspect
@@ -354,10 +375,12 @@ def register(app: typer.Typer) -> None:
             cache_feature_config(predictor)  # refuses trainers without feature caches
             src = scenes.manifest.get("data")
             data_for_val = None if src in (None, "bundled") else src
+            trained_on = (data_for_val, str(scenes.manifest.get("split") or split))
             where = f"cache {cache}"
         else:
             scenes = _load(data, split, max_scenes)
             data_for_val = data
+            trained_on = (data, split)
             where = f"{data or 'bundled'}, {split}"
         if not len(scenes):
             raise ConfigError(f"no training scenes in {data or 'the bundled data'} "
@@ -371,6 +394,19 @@ def register(app: typer.Typer) -> None:
                 if explicit:
                     raise
                 note(f"note: no validation data ({e}); training without validation")
+            shared = _shared_files(trained_on, (val_data if explicit else data_for_val,
+                                                val_split)) if val else []
+            if shared and not explicit:
+                # recorded track files, a single case file: --split does not split them, and
+                # validating on the training scenes would report figures that are not held out
+                note(f"note: --data has no separate {val_split!r} split (recorded track files "
+                     f"or a single case file: it reads the training files, e.g. {shared[0]}); "
+                     "training without validation (pass --val-data to validate on other "
+                     "data)")
+                val = []
+            elif shared:
+                note(f"warning: --val-data shares {len(shared)} file(s) with the training data "
+                     f"(e.g. {shared[0]}): its validation figures are not held out")
         n_val = len(val) if max_val_scenes is None else min(len(val), max_val_scenes)
         note(f"training {predictor} on {len(scenes)} scenes ({where}); validation on {n_val}")
         opts = [("--predictor", predictor), ("--data", data), ("--cache", cache),
