@@ -382,3 +382,33 @@ def test_cache_tasks_of_an_av2_root_hold_the_split_only(tmp_path, av2_scenario_d
     assert sum(len(t) for t in tasks) == 2
     with pytest.raises(DataError, match="without a folder for split 'test'"):
         cache_sources(str(root), "test")
+
+
+def test_max_cases_from_av2_scenarios_reads_only_the_picked_files(tmp_path, av2_scenario_dir,
+                                                                  monkeypatch):
+    """``select_scenes(root, max_cases=n)`` of Argoverse 2 scenarios picks the same scenes as
+    loading them all and spreading (one scene per file, in file order) but reads n files."""
+    import thomas_env.data.av2 as av2_mod
+    from thomas_env.data import select_scenes, spread_subset
+
+    root = _av2_root(tmp_path, av2_scenario_dir, {"val": 7})
+    every = select_scenes(root, split="val")
+    reads = []
+    real = av2_mod.read_av2_scenario
+    monkeypatch.setattr(av2_mod, "read_av2_scenario",
+                        lambda p, **kw: reads.append(p) or real(p, **kw))
+    picked = select_scenes(root, split="val", max_cases=3)
+    assert len(reads) == 3
+    assert [s.source.file for s in picked] == [s.source.file for s in spread_subset(every, 3)]
+    assert picked[1].source.file != picked[0].source.file
+    np.testing.assert_array_equal(picked[2].trajectory.x, every[-1].trajectory.x)
+
+
+def test_loading_progress_bar_only_when_asked(tmp_path, av2_scenario_dir, capsys):
+    from thomas_env.data import load_scenes
+
+    root = _av2_root(tmp_path, av2_scenario_dir, {"val": 2})
+    load_scenes(root, split="val")
+    assert "loading" not in capsys.readouterr().err
+    load_scenes(root, split="val", progress=True)
+    assert "scenario" in capsys.readouterr().err

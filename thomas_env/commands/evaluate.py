@@ -28,15 +28,17 @@ def _err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def load_eval_scenes(data: str | None, split: str, max_cases: int | None) -> tuple[list, str]:
+def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
+                     progress: bool = True) -> tuple[list, str]:
     """Scenes to evaluate and a description of where they came from.
 
     Args:
         data: path, or None / ``"default"`` for the bundled default data.
-        split: ``train`` / ``val`` / ``test`` sub-folder (INTERACTION layout).
+        split: ``train`` / ``val`` / ``test`` sub-folder (INTERACTION or Argoverse 2 layout).
         max_cases: keep at most this many cases, evenly spread over the split
             (:func:`thomas_env.data.spread_subset`: every scenario is represented, not just the
-            first file's); None: all.
+            first file's); None: all. From Argoverse 2 scenarios only those are read.
+        progress: a progress bar over the files loaded, on stderr.
     """
     from thomas_env import data as data_mod
 
@@ -44,7 +46,13 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None) -> tup
         raise ConfigError(f"--max-cases must be >= 1, got {max_cases}")
     path = None if data in (None, "", "default") else data
     _err(f"loading {split} scenes from {path or 'the bundled default data'}")
-    scenes = data_mod.select_scenes(path, split=split)
+    files = data_mod.av2_folder_files(path, split)
+    if max_cases is not None and max_cases < len(files):
+        _err(f"--max-cases {max_cases}: {max_cases} of {len(files)} Argoverse 2 scenarios, "
+             "evenly spread over the split (only those are read)")
+        scenes = data_mod.select_scenes(path, split=split, max_cases=max_cases)
+        return scenes, str(path)
+    scenes = data_mod.select_scenes(path, split=split, progress=progress)
     if max_cases is not None and max_cases < len(scenes):
         _err(f"--max-cases {max_cases}: {max_cases} of {len(scenes)} cases, evenly spread "
              "over the split")
@@ -392,7 +400,7 @@ def register(app: typer.Typer) -> None:
             preds = [x for p in loaded
                      for x in (p, *(ShuffledModes(p, seed=s, label_seed=shuffle_repeats > 1)
                                     for s in seeds))]
-        scenes, where = load_eval_scenes(data, split, max_cases)
+        scenes, where = load_eval_scenes(data, split, max_cases, progress)
         extra = None
         after = None
         run = replace(run, settings={"data": where, "split": split})

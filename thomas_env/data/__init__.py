@@ -56,6 +56,7 @@ from thomas_env.errors import ConfigError, DataError
 __all__ = [
     "FORMATS",
     "SPLIT_FOLDERS",
+    "av2_folder_files",
     "av2_scenario_files",
     "LoadReport",
     "default_data_dir",
@@ -127,6 +128,19 @@ def av2_scenario_files(root: str | Path, split: str = "val", *,
             "pass --split with one of those", file=root, field="split")
     return sorted(root.rglob("scenario_*.parquet"))
 
+
+def av2_folder_files(path: str | Path | None, split: str) -> list[Path]:
+    """:func:`av2_scenario_files` for any ``path`` (None: the bundled data): the scenario files
+    that :func:`load_scenes` reads when ``path`` is a folder read as Argoverse 2 data, ``[]``
+    otherwise and where the folder is refused (loading it raises the reason)."""
+    if path is None or not Path(path).is_dir():
+        return []
+    try:
+        return av2_scenario_files(path, split)
+    except DataError:
+        return []
+
+
 def spread_subset(scenes, n: int) -> list[Scene]:
     """``n`` of ``scenes`` evenly spread over the sequence (``max(1, n)``; all when ``n`` is at
     least their number). Every scenario of a split sorted by scenario is represented, unlike the
@@ -147,11 +161,14 @@ def select_scenes(
     split: str = "val",
     max_cases: int | None = None,
     scenes=None,
+    progress: bool = False,
 ) -> list[Scene]:
     """The one way the commands, the benchmark and the studies pick their cases: ``scenes``
     when given, else :func:`load_scenes` of ``data`` (None, ``""`` or ``"default"``: the
     bundled default data), then at most ``max_cases`` of them evenly spread over the split
-    (:func:`spread_subset`: every scenario is represented, not just the first file's).
+    (:func:`spread_subset`: every scenario is represented, not just the first file's). From a
+    folder of Argoverse 2 scenarios only the picked scenarios' files are read. ``progress``:
+    a progress bar over the files read, on stderr.
 
     Raises:
         ConfigError: ``max_cases`` below 1.
@@ -161,7 +178,12 @@ def select_scenes(
         raise ConfigError(f"max_cases must be >= 1, got {max_cases!r}")
     if scenes is None:
         path = None if data in (None, "", "default") else data
-        scenes = load_scenes(path, split=split)
+        files = av2_folder_files(path, split)
+        if files and max_cases is not None and max_cases < len(files):
+            # one scene per Argoverse 2 scenario file, in file order: the files that the
+            # spread picks are the scenes it would pick, so only those are read
+            return [load_scenes(f, progress=False)[0] for f in spread_subset(files, max_cases)]
+        scenes = load_scenes(path, split=split, progress=progress)
     scenes = list(scenes)
     return spread_subset(scenes, max_cases) if max_cases is not None else scenes
 
@@ -207,6 +229,7 @@ def load_scenes(
     format: str = "auto",  # noqa: A002
     lenient: bool = False,
     max_cases: int | None = None,
+    progress: bool = False,
     **kwargs,
 ) -> list[Scene]:
     """Load scenes from ``path`` (see the module docstring); the report is dropped.
@@ -219,6 +242,8 @@ def load_scenes(
         format: ``auto``, ``interaction``, ``interaction-tracks`` or ``av2``.
         lenient: skip bad tracks and unbuildable references (reported) instead of raising.
         max_cases: stop after this many scenes.
+        progress: a progress bar over the files of a folder, on stderr (folders of more than
+            one file).
         **kwargs: ``history``, ``future``, ``stride`` for track files.
 
     Returns:
@@ -230,7 +255,7 @@ def load_scenes(
             report's warnings.
     """
     scenes, report = load_dataset(path, split=split, map=map, format=format, lenient=lenient,
-                                  max_cases=max_cases, **kwargs)
+                                  max_cases=max_cases, progress=progress, **kwargs)
     if not scenes and not (path is not None and Path(path).suffix.lower() in MAP_SUFFIXES):
         why = "; ".join(report.warnings) or "no cases in the files read"
         raise DataError(f"no scenes loaded: {why}", file=path if path is not None else
@@ -249,6 +274,7 @@ def load_dataset(
     history: int = HISTORY_STEPS,
     future: int = FUTURE_STEPS,
     stride: int = 10,
+    progress: bool = False,
 ) -> tuple[list[Scene], LoadReport]:
     """Like :func:`load_scenes`, also returning the :class:`LoadReport`.
 
@@ -263,7 +289,8 @@ def load_dataset(
         raise ConfigError(f"max_cases must be an integer >= 1 (or None for all), got "
                           f"{max_cases!r}")
     loader = _Loader(split=split, fmt=format, lenient=lenient, max_cases=max_cases,
-                     track_kw={"history": history, "future": future, "stride": stride})
+                     track_kw={"history": history, "future": future, "stride": stride},
+                     progress=progress)
     if path is None or path == "default":
         path = default_data_dir()
     p = Path(path)
@@ -280,8 +307,9 @@ def load_dataset(
 
 
 class _Loader:
-    def __init__(self, *, split, fmt, lenient, max_cases, track_kw) -> None:
+    def __init__(self, *, split, fmt, lenient, max_cases, track_kw, progress=False) -> None:
         self.split = split
+        self.progress = progress
         self.fmt = fmt
         self.lenient = lenient
         self.max_cases = max_cases
@@ -293,6 +321,17 @@ class _Loader:
         self._maps: dict[str, tuple[LaneGraph, str]] = {}
 
     # -- helpers -------------------------------------------------------------------------
+
+    def each(self, files: list[Path], unit: str = "file"):
+        """``files``, through a progress bar on stderr when asked for (more than one)."""
+        if not self.progress or len(files) < 2:
+            return files
+        import sys
+
+        from tqdm.auto import tqdm
+
+        return tqdm(files, desc="loading", unit=unit, file=sys.stderr, leave=False,
+                    dynamic_ncols=True)
 
     @property
     def remaining(self) -> int | None:
@@ -386,7 +425,7 @@ class _Loader:
     def load_av2(self, parquets: list[Path]) -> None:
         from thomas_env.data.av2 import read_av2_scenario
 
-        for q in parquets:
+        for q in self.each(parquets, "scenario"):
             if self.full():
                 break
             self.scenes.append(read_av2_scenario(q, report=self.report))
@@ -419,7 +458,7 @@ class _Loader:
                 also = "" if self.fmt == "interaction" else " nor Argoverse 2 scenarios"
                 raise DataError(f"no .csv case files{also} in the {folder.name}/ folder",
                                 file=folder, field="split")
-            for f in files:
+            for f in self.each(files):
                 self.load_case_file(f, maps_dir)
             return
         if maps_dir is not None:
@@ -427,7 +466,7 @@ class _Loader:
             # NNN.csv (v1.x) or a flat folder of <scenario>_vehicle_tracks_NNN.csv
             tracks = glob_csv(p, "*/*vehicle_tracks_*") + glob_csv(p, "*/*/*vehicle_tracks_*")
             if tracks:
-                for f in tracks:
+                for f in self.each(tracks):
                     self.load_track_file(f, maps_dir)
                 return
             raise DataError(
@@ -437,12 +476,12 @@ class _Loader:
             )
         tracks = glob_csv(p, "*vehicle_tracks_*")
         if tracks:
-            for f in tracks:
+            for f in self.each(tracks):
                 self.load_track_file(f)
             return
         cases = [f for f in glob_csv(p) if "pedestrian_tracks" not in f.name]
         if cases:
-            for f in cases:
+            for f in self.each(cases):
                 self.load_file(f)
             return
         raise DataError(
