@@ -245,6 +245,30 @@ def test_future_steps_longer_than_the_log_says_so(capsys):
     assert "longer than the logged future of every case" in _one_error_line(err)
 
 
+
+@pytest.mark.parametrize("keep_steps", [False, True])
+def test_cases_without_any_future_state_are_refused(keep_steps):
+    """Test-split cases hold the history only (INTERACTION test files, AV2 test scenarios):
+    evaluating them says so instead of printing a table of n/a with 0 cases."""
+    import dataclasses
+
+    from thomas_env.data import load_scenes
+    from thomas_env.errors import ConfigError
+    from thomas_env.evaluation import RunOptions, evaluate
+
+    scenes = []
+    for s in load_scenes(None, split="val", max_cases=2):
+        tr = s.trajectory
+        if keep_steps:  # the future's steps are there, but no agent is logged in them
+            valid = tr.valid.copy()
+            valid[:, s.history_steps:] = False
+            tr = dataclasses.replace(tr, valid=valid)
+        else:
+            tr = tr.slice_time(0, s.history_steps)
+        scenes.append(dataclasses.replace(s, trajectory=tr))
+    with pytest.raises(ConfigError, match="has a logged state after its current step"):
+        evaluate(["constant-velocity-v0"], scenes, run=RunOptions(progress=False))
+
 def test_some_cases_with_a_short_future_are_counted():
     import dataclasses
 

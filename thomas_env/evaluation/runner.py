@@ -487,6 +487,11 @@ def evaluate(
         if not scenes:
             raise ConfigError(f"conditional: no case has an agent logged for the {future_steps} "
                               "future steps to condition on")
+    if not any(s.trajectory.valid[:, s.history_steps:].any() for s in scenes):
+        raise ConfigError(
+            f"none of the {len(scenes)} case(s) has a logged state after its current step "
+            "(a test split holds the history only): nothing to score; for INTERACTION test "
+            "cases `thomas-env predict` writes the INTERPRET submission")
     short = sum(1 for s in scenes if s.future_steps < future_steps)
     if short == len(scenes):
         longest = max(s.future_steps for s in scenes)
