@@ -56,9 +56,9 @@ from thomas_env.errors import ConfigError, DataError
 __all__ = [
     "FORMATS",
     "SPLIT_FOLDERS",
+    "LoadReport",
     "av2_folder_files",
     "av2_scenario_files",
-    "LoadReport",
     "default_data_dir",
     "load_dataset",
     "load_scenes",
@@ -82,7 +82,6 @@ SPLIT_FOLDERS = {
     "test_conditional": ("test_conditional-multi-agent", "test_conditional_multi-agent",
                          "test_conditional_multi_agent", "test_conditional"),
 }
-
 
 
 def _split_dirs(root: Path, split: str) -> list[Path]:
