@@ -187,3 +187,26 @@ def test_closed_loop_example_picks_between_plans():
     assert scores[name] == max(scores.values())
     out = run_closed_loop(env, agent, max_steps=8)
     assert len(out["chosen"]) == 8 and set(out["chosen"]) <= set(scores)
+
+
+def test_closed_loop_example_keeps_the_scene_being_played():
+    """run_closed_loop restarts the scene the env plays (it used to restart the scene cycle
+    at scene 0, and to return nothing for an agent of another scene)."""
+    from thomas_env.env.planning import run_closed_loop
+    from thomas_env.errors import EnvError
+
+    scenes = thomas_env.load_scenes(None, split="val", max_cases=4)[::3]  # two scenes
+    env = thomas_env.parallel_env(scenes=scenes, predictor="kinematic-ctra-v0",
+                                  controlled="all", max_steps=4)
+    env.reset(seed=0, options={"scene": 1})
+    agent = env.agents[-1]
+    out = run_closed_loop(env, agent)  # to the end of the 4-step episode
+    assert env.scene_index == 1 and 1 <= len(out["chosen"]) <= 4
+    assert out["summary"] is not None and out["summary"]["scene"] == scenes[1].scene_id
+    with pytest.raises(EnvError, match="not a live controlled agent"):
+        run_closed_loop(env, "no-such-agent", max_steps=3)
+    env.reset(seed=0, options={"scene": 0})
+    first = env.agents[0]
+    env.reset(seed=0, options={"scene": 1})
+    out = run_closed_loop(env, first, max_steps=2, scene=0)
+    assert env.scene_index == 0 and len(out["chosen"]) == 2

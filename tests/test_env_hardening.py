@@ -572,3 +572,58 @@ def test_bad_num_slots_is_a_config_error(num_slots):
     with pytest.raises(ConfigError) as e:
         slot_parallel_env(synthetic(1), num_slots=num_slots)
     assert f"num_slots={num_slots!r}; expected an integer >= 1" in one_line(e.value)
+
+
+# ------------------------------------------------------------------ AEC on real data
+
+
+@pytest.mark.parametrize("max_steps", [6, 20])
+def test_aec_episode_where_a_track_enters_on_the_last_step(av2_scenario_dir, max_steps):
+    """On the real AV2 scenario a track first appears at step 49 + max_steps for these
+    max_steps: it enters already truncated, is not reported, and PettingZoo's AEC conversion
+    (which failed with KeyError on it) and api_test run through."""
+    from pettingzoo.test import api_test
+
+    scenes = thomas_env.load_scenes(av2_scenario_dir)
+    par = thomas_env.parallel_env(scenes=scenes, predictor=None, controlled="all",
+                                  max_steps=max_steps)
+    par.reset(seed=0)
+    reported = set(par.agents)
+    while par.agents:
+        obs, _, term, trunc, _ = par.step(par.expert_actions())
+        assert set(obs) == set(term) == set(trunc)
+        reported |= set(obs)
+        if not par.agents:
+            break
+    st = par.sim_state
+    last_entrants = {str(i) for i in np.flatnonzero(
+        st.controlled & st.valid[:, st.t] & ~st.scene.trajectory.valid[:, :st.t].any(1))}
+    assert last_entrants and not last_entrants & reported  # there is one; it is not reported
+    aec = thomas_env.env(scenes=scenes, predictor=None, controlled="all", max_steps=max_steps)
+    aec.reset(seed=0)
+    for a in aec.agent_iter():
+        _, _, te, tr, _ = aec.last()
+        aec.step(None if te or tr else aec.action_space(a).sample())
+    api_test(thomas_env.env(scenes=scenes, predictor=None, controlled="all",
+                            max_steps=max_steps), num_cycles=100)
+
+
+@pytest.mark.parametrize("controlled", ["none", "late"])
+def test_aec_reset_without_an_agent_is_an_env_error(av2_scenario_dir, controlled):
+    from thomas_env.testing import check_env
+
+    scenes = thomas_env.load_scenes(av2_scenario_dir)
+    if controlled == "late":  # a track that enters after the start step
+        tr = scenes[0].trajectory
+        late = np.flatnonzero(~tr.valid[:, scenes[0].history_steps - 1]
+                              & tr.valid[:, scenes[0].history_steps:].any(1))
+        controlled = [str(scenes[0].agents.ids[late[0]])]
+    aec = thomas_env.env(scenes=scenes, predictor=None, controlled=controlled)
+    with pytest.raises(EnvError, match="no controlled agent present at reset") as e:
+        aec.reset(seed=0)
+    one_line(e.value)
+    if controlled == "none":
+        report = check_env(scenes=scenes, predictor=None, controlled="none", render=False,
+                           steps=5, num_cycles=5)
+        assert report["parallel_api_test"] == "passed"
+        assert report["api_test"].startswith("skipped")

@@ -55,7 +55,8 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from thomas_env.datatypes import JointPrediction, Scene
 from thomas_env.env import core
@@ -418,7 +419,12 @@ class ThomasParallelEnv(ParallelEnv):
         st, prev = ctx
         new = self._state
         ids = self._ids
-        entered = np.flatnonzero(new.seen & ~st.seen & new.controlled)
+        # agents that appear on this step; one that is already done (it enters on the
+        # episode's last step, or collides as it appears) never gets to act, and is not
+        # reported: PettingZoo's AEC conversion keys the dead agents it steps by their last
+        # action, and would fail on it
+        entered = np.flatnonzero(new.seen & ~st.seen & new.controlled
+                                 & ~new.terminated & ~new.truncated)
         prev_idx = [self._index[a] for a in prev]
         keys_list = prev_idx + entered.tolist()
         keys_idx = np.asarray(keys_list, dtype=np.int64)
@@ -668,7 +674,30 @@ def parallel_env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg) -> ThomasParal
     return ThomasParallelEnv(scenes, predictor, **cfg)
 
 
+class _AECEnv(parallel_to_aec_wrapper):
+    """PettingZoo's ``parallel_to_aec_wrapper`` of the env, with a clear error where its agent
+    cycle cannot start: no controlled agent present at reset."""
+
+    def reset(self, seed=None, options=None):
+        try:
+            super().reset(seed=seed, options=options)
+        except ZeroDivisionError:  # PettingZoo's AgentSelector over no agents
+            if self.env.agents:
+                raise
+            st = self.env.sim_state
+            raise EnvError(
+                f"the AEC env has no controlled agent present at reset (controlled="
+                f"{self.env.config.controlled!r}): PettingZoo's AEC cycle needs an agent to "
+                "step. Use thomas_env.parallel_env for log replay (controlled='none') and for "
+                "agents that enter later", step=st.t, scene=st.scene.scene_id) from None
+
+
 def env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg):
     """The PettingZoo AEC env (:func:`pettingzoo.utils.conversions.parallel_to_aec` of
-    :func:`parallel_env`)."""
-    return parallel_to_aec(parallel_env(scenes, predictor, **cfg))
+    :func:`parallel_env`).
+
+    PettingZoo's AEC cycle steps the agents present: ``reset`` raises :class:`EnvError` when no
+    controlled agent is present (``controlled="none"``, or only agents that enter later), and
+    the episode ends for AEC once no agent is left, even if others enter later (the parallel
+    env keeps stepping until they have)."""
+    return OrderEnforcingWrapper(_AECEnv(parallel_env(scenes, predictor, **cfg)))

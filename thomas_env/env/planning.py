@@ -65,11 +65,28 @@ def choose_plan(env, agent: str) -> tuple[str, np.ndarray, dict[str, float]]:
     return best, plans[best], scores
 
 
-def run_closed_loop(env, agent: str, seed: int = 0, max_steps: int | None = None) -> dict:
+def run_closed_loop(env, agent: str, seed: int = 0, max_steps: int | None = None, *,
+                    scene: int | None = None) -> dict:
     """Drive ``agent`` (controlled by ``env``) with :func:`choose_plan` until its episode ends;
     the other controlled agents replay their logged paths. Returns the plans chosen per step
-    and the env's episode summary."""
-    env.reset(seed=seed)
+    and the env's episode summary.
+
+    The episode is a fresh reset (``seed``) of scene ``scene`` (an index into the env's
+    scenes); by default the scene the env is playing (the first one before any reset).
+
+    Raises:
+        EnvError: ``agent`` is not a live controlled agent of that scene at its first step.
+    """
+    from thomas_env.errors import EnvError
+
+    if scene is None:
+        scene = getattr(env, "scene_index", None)
+    env.reset(seed=seed, options=None if scene is None else {"scene": scene})
+    if agent not in env.agents:
+        st = env.sim_state
+        raise EnvError(f"agent {agent!r} is not a live controlled agent at the start of the "
+                       f"episode (agents: {', '.join(env.agents) or 'none'})", step=st.t,
+                       scene=st.scene.scene_id)
     chosen: list[str] = []
     while agent in env.agents and (max_steps is None or len(chosen) < max_steps):
         name, plan, _ = choose_plan(env, agent)

@@ -23,11 +23,14 @@ Two layouts:
   on the next step (``NEXT_STEP``, as above).
 
 Seeding: ``reset(seed=s)`` seeds env ``i`` with ``s + i`` and starts it at place
-``i * len(scenes) // N`` of its scene cycle (the scenes in order, or a seeded permutation with
-``shuffle=True``), so the N envs play different scenes. One predictor
-object, one list of scenes and the statics computed on them are shared by the N envs. Outputs equal those of the N envs stepped one by one with the
-same predictor (a test checks it), as long as the predictor's ``predict_batch`` equals its
-``predict`` (the predictor contract, :func:`thomas_env.testing.check_predictor`).
+``i * len(scenes) // N`` of its scene cycle: the scenes in order, so the N envs start on
+different scenes, or with ``shuffle=True`` a permutation drawn from the env's own seed, so two
+envs may play the same scene at the same time. One predictor object, one list of scenes and the
+statics computed on them are shared by the N envs. Outputs equal those of the N envs stepped
+one by one with the same predictor (a test checks it), as long as the predictor's
+``predict_batch`` equals its ``predict`` (the predictor contract,
+:func:`thomas_env.testing.check_predictor`); the networks' float32 results depend slightly on
+the batch (THOMAS's predicted positions within about 1e-5 m).
 
 :func:`sb3_vec_env` adapts the single layout to stable-baselines3's ``VecEnv`` (``Dict``
 observations: ``MultiInputPolicy``).

@@ -11,8 +11,12 @@ Checks, in order (each failure raises :class:`~thomas_env.errors.EnvError` namin
 1. ``parallel_api_test``: PettingZoo's parallel API test on ``thomas_env.parallel_env(**cfg)``.
 2. ``api_test``: PettingZoo's AEC API test on ``thomas_env.env(**cfg)``.
 3. ``render_test``: PettingZoo's render test (``render=True``; needs matplotlib).
+
+   Both run on the AEC env, whose cycle needs a controlled agent present at reset: with
+   ``controlled="none"`` they are reported as skipped (the value says why), not run.
 4. ``determinism``: two envs reset with the same seed and stepped with the same seeded random
-   actions for ``steps`` steps (through episode ends and resets) return identical
+   actions for ``steps`` steps (through episode ends and resets; steps without a live agent,
+   as in log replay, count too) return identical
    observations, rewards, terminations, truncations and infos, the joint prediction and the
    online metrics included. PettingZoo's own seed test looks at one step only; a predictor
    that draws from an unseeded generator, or state that leaks between episodes, shows up here.
@@ -56,9 +60,16 @@ def check_determinism(make_env: Callable[[], object], *, steps: int = 100, seed:
     rng = np.random.default_rng(action_seed)
     done = resets = 0
     names = ("observations", "rewards", "terminations", "truncations", "infos")
+    def ended(e) -> bool:
+        # this package's env: its episode summary marks the end (log replay and agents that
+        # enter later step on with no live agent); another env: no live agent left
+        if hasattr(e, "episode_summary") and hasattr(e, "episode_over"):
+            return e.episode_over or e.episode_summary is not None
+        return not e.agents
+
     while done < steps:
-        if not envs[0].agents:
-            if envs[1].agents:
+        if ended(envs[0]):
+            if not ended(envs[1]):
                 raise EnvError("determinism: one env ended its episode, the other did not",
                                step=done)
             resets += 1
@@ -99,7 +110,8 @@ def check_env(*, num_cycles: int = 100, steps: int = 100, seed: int = 42, render
             ``constant-velocity-v0``.
 
     Returns:
-        ``{check: "passed"}`` for each check run, plus ``"resets"`` of the determinism check.
+        ``{check: "passed"}`` for each check run (``"skipped: ..."`` for a skipped one), plus
+        ``"resets"`` of the determinism check.
 
     Raises:
         EnvError: the first check that fails, named in the message (the underlying error is
@@ -121,10 +133,17 @@ def check_env(*, num_cycles: int = 100, steps: int = 100, seed: int = 42, render
     report: dict = {}
     run("parallel_api_test",
         lambda: parallel_api_test(thomas_env.parallel_env(**cfg), num_cycles=num_cycles))
-    run("api_test", lambda: api_test(thomas_env.env(**cfg), num_cycles=num_cycles))
-    if render:
-        run("render_test", lambda: render_test(
-            lambda render_mode=None: thomas_env.env(render_mode=render_mode, **cfg)))
+    if cfg.get("controlled") == "none":
+        # PettingZoo's AEC cycle needs an agent present at reset (thomas_env.env raises)
+        why = "skipped: controlled='none' has no agent for PettingZoo's AEC cycle"
+        report["api_test"] = why
+        if render:
+            report["render_test"] = why
+    else:
+        run("api_test", lambda: api_test(thomas_env.env(**cfg), num_cycles=num_cycles))
+        if render:
+            run("render_test", lambda: render_test(
+                lambda render_mode=None: thomas_env.env(render_mode=render_mode, **cfg)))
     def determinism() -> None:
         report["resets"] = check_determinism(lambda: thomas_env.parallel_env(**cfg),
                                              steps=steps, seed=seed)
