@@ -107,8 +107,22 @@ def test_types_and_sizes(av2_scenario_dir):
     scene = read_av2_scenario(av2_scenario_dir)
     for tid, ty in zip(scene.agents.ids.tolist(), scene.agents.types.tolist(), strict=True):
         assert ty == AV2_TYPES[raw[tid]]
-    assert not scene.agents.size_valid.any()
-    assert np.all(scene.agents.length == 0) and np.all(scene.agents.width == 0)
+    # AV2 has no sizes: cars and static objects get their type's nominal footprint (as the
+    # real-check windows), pedestrians and cyclists stay unsized
+    from thomas_env.data.windows import NOMINAL_SIZES
+
+    ag = scene.agents
+    for ty, ln, wd, sv in zip(ag.types.tolist(), ag.length, ag.width, ag.size_valid,
+                              strict=True):
+        if ty in NOMINAL_SIZES:
+            assert sv and (ln, wd) == NOMINAL_SIZES[ty]
+        else:
+            assert not sv and ln == wd == 0
+    assert {"car", "static"} <= set(ag.types[ag.size_valid].tolist())
+    assert not ag.size_valid.all()  # the scenario has pedestrians
+    plain = read_av2_scenario(av2_scenario_dir, nominal_sizes=False).agents
+    assert not plain.size_valid.any()
+    assert np.all(plain.length == 0) and np.all(plain.width == 0)
     assert scene.agents.heading_valid.all()
     assert AV2_TYPES["vehicle"] == "car" and AV2_TYPES["cyclist"] == "bicycle"
     assert AV2_TYPES["motorcyclist"] == "motorcycle" and AV2_TYPES["bus"] == "bus"

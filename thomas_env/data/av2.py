@@ -12,8 +12,13 @@ Tracks:
 * the focal track (``object_category == 3``) and the scored tracks (category 2) are
   ``tracks_to_predict``; the focal track is the ``interesting_agent``;
 * AV2 object types map onto the package's types (:data:`AV2_TYPES`);
-* AV2 carries no box sizes: ``length = width = 0`` with ``size_valid=False`` (the metrics layer
-  has a documented rule for unsized agents); headings are given, so ``heading_valid=True``.
+* AV2 carries no box sizes: vehicles, buses, motorcycles and static objects get the nominal
+  footprint of their type (:data:`thomas_env.data.windows.NOMINAL_SIZES`, e.g. a car 4.5 m x
+  1.9 m, ``size_valid=True``), so that collision checks, rewards and pictures see cars and not
+  the 0.5 m default of unsized agents; pedestrians, cyclists and unknown objects stay unsized
+  (``length = width = 0``, ``size_valid=False``, the metrics layer's documented rule);
+  ``read_av2_scenario(..., nominal_sizes=False)`` keeps every agent unsized. Headings are
+  given, so ``heading_valid=True``.
 
 Map (``lane_segments`` of the local map archive):
 
@@ -515,7 +520,7 @@ def _infer_split(parquet: Path) -> str:
     return ""
 
 
-def read_av2_scenario(path: str | Path, *, report=None) -> Scene:
+def read_av2_scenario(path: str | Path, *, report=None, nominal_sizes: bool = True) -> Scene:
     """Read one Argoverse 2 scenario into a :class:`Scene` with every step kept.
 
     Args:
@@ -524,6 +529,10 @@ def read_av2_scenario(path: str | Path, *, report=None) -> Scene:
         report: optional :class:`thomas_env.data.report.LoadReport`, updated in place (files,
             scenarios, cases, agents, agents by type, rows read and loaded, lanelets, warnings
             for dropped map relations).
+        nominal_sizes: give vehicles, buses, motorcycles and static objects the nominal
+            footprint of their type (:data:`thomas_env.data.windows.NOMINAL_SIZES`, as the
+            real-traffic check's windows do), since AV2 carries no sizes; False keeps every
+            agent unsized (``length = width = 0``, ``size_valid`` False).
 
     Returns:
         The scene: ``trajectory`` (A, 110) in the city map frame [m, rad, m/s] with
@@ -536,6 +545,10 @@ def read_av2_scenario(path: str | Path, *, report=None) -> Scene:
     """
     files = find_av2_files(path)
     agents, traj, ttp, focal, rows, scenario_id = _read_tracks(files.parquet, files.scenario_id)
+    if nominal_sizes:
+        from thomas_env.data.windows import with_nominal_sizes
+
+        agents = with_nominal_sizes(agents)
     lanes, dropped = read_av2_map(files.map_json)
     scene = Scene(
         agents=agents,

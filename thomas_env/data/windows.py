@@ -39,6 +39,19 @@ NOMINAL_SIZES = {
 }
 
 
+def with_nominal_sizes(agents):
+    """``agents`` with the unsized ones of a :data:`NOMINAL_SIZES` type given that footprint
+    (and ``size_valid`` True); pedestrians, bicycles and unknown objects stay unsized."""
+    size = np.asarray([NOMINAL_SIZES.get(str(t), (0.0, 0.0)) for t in agents.types],
+                      dtype=np.float64).reshape(-1, 2)
+    fill = ~agents.size_valid & (size[:, 0] > 0)
+    if not fill.any():
+        return agents
+    return dataclasses.replace(
+        agents, length=np.where(fill, size[:, 0], agents.length),
+        width=np.where(fill, size[:, 1], agents.width), size_valid=agents.size_valid | fill)
+
+
 def sliding_windows(scene: Scene, *, history: int = HISTORY_STEPS, future: int = FUTURE_STEPS,
                     stride: int = 10, min_targets: int = 1,
                     nominal_sizes: bool = True) -> list[Scene]:
@@ -58,11 +71,7 @@ def sliding_windows(scene: Scene, *, history: int = HISTORY_STEPS, future: int =
     tr = scene.trajectory
     ag = scene.agents
     if nominal_sizes:
-        size = np.asarray([NOMINAL_SIZES.get(str(t), (0.0, 0.0)) for t in ag.types]).reshape(-1, 2)
-        fill = ~ag.size_valid & (size[:, 0] > 0)
-        ag = dataclasses.replace(
-            ag, length=np.where(fill, size[:, 0], ag.length),
-            width=np.where(fill, size[:, 1], ag.width), size_valid=ag.size_valid | fill)
+        ag = with_nominal_sizes(ag)
     vulnerable = np.isin(ag.types, np.asarray(sorted(VULNERABLE_TYPES)))
     out = []
     for k, w in enumerate(range(0, scene.num_steps - length + 1, stride)):
