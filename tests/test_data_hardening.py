@@ -706,3 +706,51 @@ def test_load_scenes_says_why_nothing_loaded(tmp_path):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ConfigError, match="max_cases"):
             load_dataset(f, max_cases=bad)
+
+
+# ------------------------------------------------------------------ folders of a real download
+
+
+def _v12_root(tmp_path):
+    """A small INTERACTION v1.2-layout root: maps/ and one val case file."""
+    from thomas_env.data import write_case_file as write_cases
+
+    root = tmp_path / "root"
+    (root / "maps").mkdir(parents=True)
+    (root / "val").mkdir()
+    scenes = [synthetic_scene(num_agents=3, seed=i) for i in range(2)]
+    write_osm(scenes[0].lanes, root / "maps" / "synthetic.osm")
+    write_cases(scenes, root / "val" / "synthetic_val.csv", kind="val")
+    return root
+
+
+def test_hidden_files_of_an_unpacked_download_are_skipped(tmp_path):
+    """macOS leaves ``._X.csv`` (AppleDouble, binary) and ``__MACOSX/`` beside the files when
+    a zip is unpacked or copied to exFAT: they used to stop every command."""
+    from thomas_env.data import load_scenes
+    from thomas_env.data._csv import glob_csv
+
+    root = _v12_root(tmp_path)
+    (root / "val" / "._synthetic_val.csv").write_bytes(b"\x00\x05\x16\x07\x00\x02Mac OS X")
+    (root / "val" / ".hidden").mkdir()
+    (root / "val" / ".hidden" / "x_val.csv").write_bytes(b"\x00junk")
+    (root / "__MACOSX").mkdir()
+    (root / "__MACOSX" / "vehicle_tracks_000.csv").write_bytes(b"\x00junk")
+    assert [f.name for f in glob_csv(root / "val")] == ["synthetic_val.csv"]
+    assert [f.name for f in glob_csv(root, "*/*")] == ["synthetic_val.csv"]
+    assert len(load_scenes(root, split="val")) == 2
+
+
+def test_a_case_file_given_plain_and_gzipped_is_refused(tmp_path, capsys):
+    """``X_val.csv`` beside ``X_val.csv.gz`` (e.g. after ``gzip -k``): both were read, every
+    case twice, with no warning."""
+    from thomas_env.data import load_scenes
+
+    root = _v12_root(tmp_path)
+    src = root / "val" / "synthetic_val.csv"
+    (root / "val" / "synthetic_val.csv.gz").write_bytes(gzip.compress(src.read_bytes()))
+    with pytest.raises(DataError, match="synthetic_val.csv and synthetic_val.csv.gz are the "
+                                        "same file twice"):
+        load_scenes(root, split="val")
+    assert main(["inspect", str(root)]) == 2
+    assert "same file twice" in capsys.readouterr().err

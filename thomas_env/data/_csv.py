@@ -85,9 +85,33 @@ def csv_stem(path: Path) -> str:
     return Path(path).stem
 
 
+def _hidden(path: Path, folder: Path) -> bool:
+    """A dot-file or a file in a dot-folder or ``__MACOSX/`` below ``folder``: the AppleDouble
+    ``._X.csv`` companions and resource folders that unpacking a zip on macOS or copying it to
+    FAT/exFAT leaves beside the data."""
+    parts = path.relative_to(folder).parts
+    return any(q.startswith(".") or q == "__MACOSX" for q in parts)
+
+
 def glob_csv(folder: Path, pattern: str = "*") -> list[Path]:
-    """Sorted ``pattern.csv`` and ``pattern.csv.gz`` files of ``folder`` (glob ``pattern``)."""
-    return sorted({*folder.glob(pattern + ".csv"), *folder.glob(pattern + ".csv.gz")})
+    """Sorted ``pattern.csv`` and ``pattern.csv.gz`` files of ``folder`` (glob ``pattern``),
+    without hidden files (:func:`_hidden`).
+
+    Raises:
+        DataError: a file given twice, as ``X.csv`` and ``X.csv.gz`` in one folder (both would
+            be read: every case twice).
+    """
+    folder = Path(folder)
+    found = sorted(f for f in {*folder.glob(pattern + ".csv"), *folder.glob(pattern + ".csv.gz")}
+                   if not _hidden(f, folder))
+    seen: dict[tuple[Path, str], Path] = {}
+    for f in found:
+        key = (f.parent, csv_stem(f))
+        if key in seen:
+            raise DataError(f"{seen[key].name} and {f.name} are the same file twice (plain and "
+                            "gzip-compressed): keep one of them", file=f.parent, field="path")
+        seen[key] = f
+    return found
 
 
 def one_line(text: object, limit: int = 200) -> str:
