@@ -754,3 +754,32 @@ def test_a_case_file_given_plain_and_gzipped_is_refused(tmp_path, capsys):
         load_scenes(root, split="val")
     assert main(["inspect", str(root)]) == 2
     assert "same file twice" in capsys.readouterr().err
+
+
+def test_a_missing_map_is_said_by_the_commands_that_use_the_scenes(tmp_path, capsys):
+    """Scenes without their map get an empty lane graph, which changes every map-based
+    prediction: inspect and predict said so, evaluate, benchmark, train, preprocess and render
+    were silent."""
+    from thomas_env.data import LoadReport, load_scenes
+
+    root = _v12_root(tmp_path)
+    (root / "maps" / "synthetic.osm").unlink()
+    report = LoadReport()
+    load_scenes(root, split="val", report=report)
+    assert report.missing_maps == ["synthetic"] and report.to_dict()["missing_maps"]
+    say = "warning: no map for scenario(s) synthetic"
+    assert main(["evaluate", "-p", "constant-velocity-v0", "--data", str(root),
+                 "--no-progress"]) == 0
+    assert say in capsys.readouterr().err
+    assert main(["render", str(root), "--predictor", "none", "--out",
+                 str(tmp_path / "f.png")]) == 0
+    assert say in capsys.readouterr().err
+    assert main(["train", "-p", "scalar-marginal-v0", "--data", str(root), "--split", "val",
+                 "--no-val", "--epochs", "1", "--threads", "1", "--quiet",
+                 "--out", str(tmp_path / "m.pt")]) == 0
+    assert say in capsys.readouterr().err
+    assert main(["preprocess", "--data", str(root), "--split", "val", "--quiet",
+                 "--out", str(tmp_path / "cache")]) == 0
+    assert say in capsys.readouterr().err
+    manifest = json.loads((tmp_path / "cache" / "manifest.json").read_text())
+    assert manifest["data"] == str(root.resolve())  # absolute: train --cache from anywhere

@@ -140,20 +140,24 @@ class _TarWriter:
         self.tar.close()
 
 
-def _load_part(sources: Sequence[str], split: str | None) -> list:
+def _load_part(sources: Sequence[str], split: str | None, report=None) -> list:
     from thomas_env.data import load_scenes
 
     scenes = []
     for src in sources:
-        scenes.extend(load_scenes(src, split=split) if split is not None else load_scenes(src))
+        kw = {"report": report} if split is None else {"split": split, "report": report}
+        scenes.extend(load_scenes(src, **kw))
     return scenes
 
 
 def _write_part(part: int, sources: Sequence[str], split: str | None, cfg: FeatureConfig,
                 out: str, shard_scenes: int, max_scenes: int | None, queue=None) -> dict:
     """Write the records of ``sources`` (one task) into ``out``; returns the part's index."""
+    from thomas_env.data import LoadReport
+
     out_dir = Path(out)
-    scenes = _load_part(sources, split)
+    report = LoadReport()
+    scenes = _load_part(sources, split, report)
     if max_scenes is not None:
         scenes = scenes[:max_scenes]
     if queue is not None:
@@ -199,7 +203,8 @@ def _write_part(part: int, sources: Sequence[str], split: str | None, cfg: Featu
         queue.put(("done", len(scenes) % 64))
     return {"part": part, "shards": shards,
             "lane_file": f"lanes-{part:05d}.tar" if lane_pos else None,
-            "lane_pos": lane_pos, "rows": rows, "ids": ids, "present": present, "cand": cand}
+            "lane_pos": lane_pos, "rows": rows, "ids": ids, "present": present, "cand": cand,
+            "missing_maps": list(report.missing_maps)}
 
 
 def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | None]:
@@ -323,6 +328,11 @@ def build_cache(
                 parts = _trim_parts(parts, max_scenes, out)
     finally:
         bar.close()
+    from thomas_env.data import LoadReport
+
+    missing = LoadReport(missing_maps=sorted({m for p in parts for m in p["missing_maps"]}))
+    if missing.missing_map_note():
+        print(missing.missing_map_note(), file=sys.stderr, flush=True)
     manifest = _merge(parts, out, cfg, predictor=predictor, data=data, split=split)
     manifest["seconds"] = time.perf_counter() - t0
     return manifest
@@ -461,7 +471,9 @@ def _merge(parts: list[dict], out: Path, cfg: FeatureConfig, *, predictor: str, 
         "feature_hash": cache_hash(cfg),
         "feature_config": dataclasses.asdict(cfg),
         "predictor": predictor,
-        "data": str(data or "bundled"),
+        # absolute, so that train --cache finds the data (its val split) from any folder
+        "data": str(Path(data).resolve()) if data not in (None, "", "bundled", "default")
+        else "bundled",
         "split": split,
         "scenes": n,
         "shards": shards,

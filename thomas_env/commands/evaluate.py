@@ -52,7 +52,10 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
              "evenly spread over the split (only those are read)")
         scenes = data_mod.select_scenes(path, split=split, max_cases=max_cases)
         return scenes, str(path)
-    scenes = data_mod.select_scenes(path, split=split, progress=progress)
+    report = data_mod.LoadReport()
+    scenes = data_mod.select_scenes(path, split=split, progress=progress, report=report)
+    if report.missing_map_note():
+        _err(report.missing_map_note())
     if max_cases is not None and max_cases < len(scenes):
         _err(f"--max-cases {max_cases}: {max_cases} of {len(scenes)} cases, evenly spread "
              "over the split")

@@ -62,8 +62,14 @@ def render_case(path: str | None, case: int, predictor: str | None, out: Path, *
         raise ConfigError(f"--controlled must be none, all or ego, got {controlled!r}")
     if heatmap is not None and predictor is None:
         raise ConfigError("--heatmap needs a --predictor")
-    scenes_arg = None if path in (None, "", "default") else path
-    env = ThomasParallelEnv(scenes_arg, predictor, split=split, controlled=controlled)
+    from thomas_env.data import LoadReport, select_scenes
+
+    report = LoadReport()
+    scenes = select_scenes(None if path in (None, "", "default") else path, split=split,
+                           report=report)
+    if report.missing_map_note():
+        print(report.missing_map_note(), file=sys.stderr, flush=True)
+    env = ThomasParallelEnv(scenes, predictor, split=split, controlled=controlled)
     if not 0 <= case < len(env.scenes):
         raise ConfigError(f"--case {case} is outside 0..{len(env.scenes) - 1}")
     env.reset(options={"scene": case})

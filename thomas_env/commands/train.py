@@ -153,10 +153,14 @@ def get_trainer(predictor_id: str):
 
 
 def _load(data: str | None, split: str, max_scenes: int | None) -> list:
-    from thomas_env.data import load_scenes
+    from thomas_env.data import LoadReport, load_scenes
 
     path = None if data in (None, "", "default") else data
-    return list(load_scenes(path, split=split, max_cases=max_scenes))
+    report = LoadReport()
+    scenes = list(load_scenes(path, split=split, max_cases=max_scenes, report=report))
+    if report.missing_map_note() and _rank() == 0:
+        print(report.missing_map_note(), file=sys.stderr, flush=True)
+    return scenes
 
 
 def _shared_files(train: tuple[str | None, str], val: tuple[str | None, str]) -> list[str]:

@@ -161,13 +161,14 @@ def select_scenes(
     max_cases: int | None = None,
     scenes=None,
     progress: bool = False,
+    report: LoadReport | None = None,
 ) -> list[Scene]:
     """The one way the commands, the benchmark and the studies pick their cases: ``scenes``
     when given, else :func:`load_scenes` of ``data`` (None, ``""`` or ``"default"``: the
     bundled default data), then at most ``max_cases`` of them evenly spread over the split
     (:func:`spread_subset`: every scenario is represented, not just the first file's). From a
     folder of Argoverse 2 scenarios only the picked scenarios' files are read. ``progress``:
-    a progress bar over the files read, on stderr.
+    a progress bar over the files read, on stderr; ``report``: as for :func:`load_scenes`.
 
     Raises:
         ConfigError: ``max_cases`` below 1.
@@ -181,8 +182,8 @@ def select_scenes(
         if files and max_cases is not None and max_cases < len(files):
             # one scene per Argoverse 2 scenario file, in file order: the files that the
             # spread picks are the scenes it would pick, so only those are read
-            return [load_scenes(f, progress=False)[0] for f in spread_subset(files, max_cases)]
-        scenes = load_scenes(path, split=split, progress=progress)
+            return [load_scenes(f, report=report)[0] for f in spread_subset(files, max_cases)]
+        scenes = load_scenes(path, split=split, progress=progress, report=report)
     scenes = list(scenes)
     return spread_subset(scenes, max_cases) if max_cases is not None else scenes
 
@@ -229,6 +230,7 @@ def load_scenes(
     lenient: bool = False,
     max_cases: int | None = None,
     progress: bool = False,
+    report: LoadReport | None = None,
     **kwargs,
 ) -> list[Scene]:
     """Load scenes from ``path`` (see the module docstring); the report is dropped.
@@ -243,6 +245,8 @@ def load_scenes(
         max_cases: stop after this many scenes.
         progress: a progress bar over the files of a folder, on stderr (folders of more than
             one file).
+        report: a :class:`LoadReport` that the load's figures are merged into (e.g. to tell
+            the user about :attr:`LoadReport.missing_maps`); None: dropped.
         **kwargs: ``history``, ``future``, ``stride`` for track files.
 
     Returns:
@@ -253,8 +257,11 @@ def load_scenes(
             map (a header-only file, a window longer than every track): the message gives the
             report's warnings.
     """
-    scenes, report = load_dataset(path, split=split, map=map, format=format, lenient=lenient,
-                                  max_cases=max_cases, progress=progress, **kwargs)
+    scenes, got = load_dataset(path, split=split, map=map, format=format, lenient=lenient,
+                               max_cases=max_cases, progress=progress, **kwargs)
+    if report is not None:
+        report.merge(got)
+    report = got
     if not scenes and not (path is not None and Path(path).suffix.lower() in MAP_SUFFIXES):
         why = "; ".join(report.warnings) or "no cases in the files read"
         raise DataError(f"no scenes loaded: {why}", file=path if path is not None else
@@ -363,6 +370,8 @@ class _Loader:
                     return self._maps[scenario]
         self.report.warn(f"no map maps/{scenario}.osm found for scenario {scenario!r}: "
                          "its scenes have an empty lane graph")
+        if scenario not in self.report.missing_maps:
+            self.report.missing_maps.append(scenario)
         self._maps[scenario] = (LaneGraph.empty(), "")
         return self._maps[scenario]
 

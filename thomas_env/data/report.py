@@ -59,6 +59,8 @@ class LoadReport:
             ``field`` where known).
         warnings: human-readable warnings (one line each).
         maps: map files parsed.
+        missing_maps: scenarios whose map was looked for and not found (their scenes have an
+            empty lane graph; also in ``warnings``), each once.
     """
 
     format: str = ""
@@ -76,6 +78,7 @@ class LoadReport:
     skipped: list[dict] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     maps: list[str] = field(default_factory=list)
+    missing_maps: list[str] = field(default_factory=list)
 
     # -- filling -------------------------------------------------------------------------
 
@@ -136,7 +139,21 @@ class LoadReport:
         self.chained.extend(other.chained)
         self.skipped.extend(other.skipped)
         self.warnings.extend(other.warnings)
+        for m in other.missing_maps:
+            if m not in self.missing_maps:
+                self.missing_maps.append(m)
         return self
+
+    def missing_map_note(self) -> str | None:
+        """One line for the commands that load scenes to evaluate, train on or draw: which
+        scenarios had no map (None when every map was found)."""
+        if not self.missing_maps:
+            return None
+        names = ", ".join(self.missing_maps[:5])
+        more = f" and {len(self.missing_maps) - 5} more" if len(self.missing_maps) > 5 else ""
+        return (f"warning: no map for scenario(s) {names}{more} (looked for maps/<scenario>.osm "
+                "or .osm_xy beside the files): their scenes have an empty lane graph, which "
+                "changes every prediction that reads the map")
 
     # -- output --------------------------------------------------------------------------
 
@@ -158,4 +175,5 @@ class LoadReport:
             "chained": [dict(c) for c in self.chained],
             "skipped": [dict(s) for s in self.skipped],
             "warnings": list(self.warnings),
+            "missing_maps": list(self.missing_maps),
         }

@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from thomas_env.data import select_scenes, spread_subset
+from thomas_env.data import LoadReport, select_scenes, spread_subset
 from thomas_env.errors import ConfigError, ThomasEnvError
 from thomas_env.evaluation.paper import table_predictors, table_rows
 from thomas_env.evaluation.report import write_report, write_result
@@ -336,7 +336,10 @@ def run_benchmark(config: BenchmarkConfig | None = None, run: RunOptions | None 
         where = str(data) if data not in (None, "", "default") else "default (bundled)"
     else:
         where = "given scenes" if data is None else str(data)
-    scenes = select_scenes(data, split=split, scenes=scenes)
+    report = LoadReport()
+    scenes = select_scenes(data, split=split, scenes=scenes, report=report)
+    if report.missing_map_note():
+        print(report.missing_map_note(), file=sys.stderr, flush=True)
     max_cases = config.max_cases
     if max_cases is not None and max_cases < len(scenes):
         note(f"max_cases={max_cases}: {max_cases} of {len(scenes)} cases, evenly spread "
