@@ -93,6 +93,19 @@ def test_train_never_validates_on_its_training_files_unasked(data_root, tmp_path
     assert "no separate" not in captured.err and "shares" not in captured.err
     assert json.loads(captured.out)["val_scenes"] == 2
 
+
+def test_train_json_is_strict_and_counts_the_scenes_validated(data_root, tmp_path, capsys):
+    """--json held NaN (not JSON) for a metric without a value, and val_scenes counted the
+    scenes loaded rather than the --max-val-scenes validated."""
+    args = ["train", "--predictor", "scalar-marginal-v0", "--data", str(data_root), "--epochs",
+            "1", "--threads", "1", "--quiet", "--json", "--max-val-scenes", "1",
+            "--out", str(tmp_path / "m.pt")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    summary = json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} in --json"))
+    assert summary["val_scenes"] == 1 and summary["final"]["val_cases"] == 1
+    assert summary["final"]["val_EgoCollisionRate"] is None
+
 def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):
     assert main(["train", "--predictor", "nope-v0", "--data", str(data_root)]) == 2
     assert "no trainer for predictor 'nope-v0'" in capsys.readouterr().err

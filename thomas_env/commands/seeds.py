@@ -60,10 +60,10 @@ def register(app: typer.Typer) -> None:
         parsed = [parse_group(g) for g in groups]
         datasets: dict = {}
         if bundled:
-            scenes, _ = load_eval_scenes(None, "val", max_cases)
+            scenes, _ = load_eval_scenes(None, "val", max_cases, progress)
             datasets["bundled val"] = scenes
         for d in data:
-            scenes, where = load_eval_scenes(d, split, max_cases)
+            scenes, where = load_eval_scenes(d, split, max_cases, progress)
             datasets[f"{where} ({split})"] = scenes
         config = EvaluationConfig(metric=MetricConfig(k=k))
         run = RunOptions(workers=workers, threads=threads, progress=progress)

@@ -471,11 +471,15 @@ def register(app: typer.Typer) -> None:
                               "it")
         summary = {**summary, "device": str(dev), "precision": prec,
                    "world_size": int(os.environ.get("WORLD_SIZE", "1") or 1),
-                   "accumulate": accumulate}
+                   "accumulate": accumulate,
+                   # the scenes validated on (--max-val-scenes of them), not those loaded
+                   "val_scenes": n_val}
         if not main_rank:
             return
         if json_out:
-            typer.echo(json.dumps(summary, default=_jsonable))
+            # strict JSON: a metric that is undefined (NaN, e.g. EgoCollisionRate without an
+            # ego) is null, as in evaluate --json
+            typer.echo(json.dumps(_finite_or_none(summary), default=_jsonable, allow_nan=False))
         else:
             final = summary.get("final", {})
             vals = {k[4:]: v for k, v in final.items() if k.startswith("val_")}
@@ -485,6 +489,21 @@ def register(app: typer.Typer) -> None:
                 typer.echo("validation: " + ", ".join(
                     f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                     for k, v in vals.items()))
+
+
+def _finite_or_none(o):
+    """``o`` with every non-finite float (NaN, inf) of its dicts and lists replaced by None."""
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_none(v) for v in o]
+    import math
+
+    import numpy as np
+
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    return o
 
 
 def _jsonable(o):
