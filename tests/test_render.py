@@ -113,3 +113,29 @@ def test_closed_loop_gif_and_mp4_without_imageio(tmp_path, capsys, monkeypatch):
     assert main(["render", "--case", "300", "--max-frames", "2", "--out",
                  str(tmp_path / "ep.mp4"), "--size", "200"]) == 2
     assert "imageio" in capsys.readouterr().err
+
+
+def test_render_a_history_only_test_case(tmp_path, capsys):
+    """A test-split case holds the history only; render crashed ('start step 9 leaves no step
+    in a log of 10 steps') where a user wants to see the history and the predicted modes."""
+    import dataclasses
+
+    from PIL import Image
+
+    from thomas_env.data import load_scenes, write_case_file, write_osm
+
+    scenes = load_scenes(None, split="val", max_cases=2)[:1]
+    scenes = [dataclasses.replace(s, trajectory=s.trajectory.slice_time(0, s.history_steps))
+              for s in scenes]
+    root = tmp_path / "root"
+    (root / "maps").mkdir(parents=True)
+    (root / "test_multi-agent").mkdir()
+    name = scenes[0].source.scenario
+    write_osm(scenes[0].lanes, root / "maps" / f"{name}.osm")
+    write_case_file(scenes, root / "test_multi-agent" / f"{name}_obs.csv", kind="obs")
+    out = tmp_path / "test.png"
+    assert main(["render", str(root), "--split", "test", "--predictor", "constant-velocity-v0",
+                 "--out", str(out)]) == 0
+    assert "history only" in capsys.readouterr().err
+    frame = np.asarray(Image.open(out).convert("RGB"))
+    assert frame.shape[2] == 3 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 10

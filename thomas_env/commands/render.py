@@ -43,6 +43,24 @@ def _heatmap(env, agent: str):
     return out
 
 
+def _with_empty_step(scene):
+    """``scene`` with one more step after its last, in which no agent is logged."""
+    import dataclasses
+
+    import numpy as np
+
+    tr = scene.trajectory
+
+    def pad(a):
+        return np.concatenate([a, np.zeros((a.shape[0], 1), a.dtype)], axis=1)
+
+    last = tr.timestamps_ms[-1:] if tr.timestamps_ms.size else np.zeros(1, tr.timestamps_ms.dtype)
+    ts = np.concatenate([tr.timestamps_ms, last + round(scene.dt * 1000)])
+    padded = dataclasses.replace(tr, x=pad(tr.x), y=pad(tr.y), yaw=pad(tr.yaw), vx=pad(tr.vx),
+                                 vy=pad(tr.vy), valid=pad(tr.valid), timestamps_ms=ts)
+    return dataclasses.replace(scene, trajectory=padded)
+
+
 def render_case(path: str | None, case: int, predictor: str | None, out: Path, *,
                 split: str = "val", future: bool = True, size: int = 640,
                 max_frames: int | None = None, ids: bool = False,
@@ -69,9 +87,16 @@ def render_case(path: str | None, case: int, predictor: str | None, out: Path, *
                            report=report)
     if report.missing_map_note():
         print(report.missing_map_note(), file=sys.stderr, flush=True)
+    if not 0 <= case < len(scenes):
+        raise ConfigError(f"--case {case} is outside 0..{len(scenes) - 1}")
+    if scenes[case].num_steps <= scenes[case].current_step + 1:
+        # a test-split case holds the history only: the env needs a step after the current
+        # one, so give it one in which no agent is logged (nothing of it is drawn)
+        print("render: the case holds the history only (a test split): drawn without a "
+              "logged future", file=sys.stderr, flush=True)
+        scenes = list(scenes)
+        scenes[case] = _with_empty_step(scenes[case])
     env = ThomasParallelEnv(scenes, predictor, split=split, controlled=controlled)
-    if not 0 <= case < len(env.scenes):
-        raise ConfigError(f"--case {case} is outside 0..{len(env.scenes) - 1}")
     env.reset(options={"scene": case})
     first_metrics = dict(env.last_metrics)
     frames = []
