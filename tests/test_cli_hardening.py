@@ -269,6 +269,29 @@ def test_cases_without_any_future_state_are_refused(keep_steps):
     with pytest.raises(ConfigError, match="has a logged state after its current step"):
         evaluate(["constant-velocity-v0"], scenes, run=RunOptions(progress=False))
 
+
+def test_cases_whose_only_future_is_the_egos_are_refused():
+    """INTERACTION's test_conditional files log the ego's future only: nothing is scored, and
+    evaluate printed a table of n/a on 0 cases."""
+    import dataclasses
+
+    import numpy as np
+
+    from thomas_env.data import load_scenes
+    from thomas_env.errors import ConfigError
+    from thomas_env.evaluation import RunOptions, evaluate
+
+    scenes = []
+    for s in load_scenes(None, split="val", max_cases=3):
+        ego = np.zeros(s.num_agents, bool)
+        ego[int(np.flatnonzero(s.tracks_to_predict)[0])] = True  # val cases name no ego
+        valid = s.trajectory.valid.copy()
+        valid[~ego, s.history_steps:] = False
+        scenes.append(dataclasses.replace(s, interesting_agent=ego, trajectory=dataclasses.replace(
+            s.trajectory, valid=valid)))
+    with pytest.raises(ConfigError, match="has a scored agent"):
+        evaluate(["constant-velocity-v0"], scenes, run=RunOptions(progress=False))
+
 def test_some_cases_with_a_short_future_are_counted():
     import dataclasses
 

@@ -308,6 +308,16 @@ def _ego_condition(scene: Scene, future_steps: int) -> Condition:
     return Condition.from_scene(scene, int(ego[0]), future_steps=future_steps)
 
 
+def _has_target(scene: Scene, future_steps: int) -> bool:
+    """Whether ``scene`` has an agent that the metrics score (:mod:`thomas_env.metrics.inputs`:
+    a track to predict, not the ego, logged at the horizon)."""
+    h = scene.current_step + future_steps
+    if h >= scene.num_steps:
+        return False
+    return bool((scene.tracks_to_predict & ~scene.interesting_agent
+                 & scene.trajectory.valid[:, h]).any())
+
+
 def score_chunk(predictor: Predictor, name: str, scenes: Sequence[Scene],
                 config: EvaluationConfig, keep_predictions: bool = False) -> ChunkScores:
     """Predict and score one batch of scenes (the unit of work of every back-end); with
@@ -499,6 +509,12 @@ def evaluate(
             f"future_steps={future_steps} is longer than the logged future of every case "
             f"(at most {longest} steps after the current step): nothing to score; use "
             f"future_steps <= {longest}")
+    if not any(_has_target(s, future_steps) for s in scenes):
+        raise ConfigError(
+            f"none of the {len(scenes)} case(s) has a scored agent (a track to predict other "
+            f"than the ego) logged {future_steps} steps after the current step: nothing to "
+            "score (a test split: its agents have no future, as in test_conditional, where "
+            "only the ego's is given)")
     named = _named([place_predictor(_resolve(p), run.device, run.precision)
                     for p in predictors])
     batch_size = config.batch_size
