@@ -309,6 +309,15 @@ def test_ground_truth_without_matching_files(tmp_path, gt):
         score_submission(sub, empty)
     with pytest.raises(SubmissionError, match="no \\*_sub.csv files"):
         score_submission(empty, gt)
+    # a test split's *_obs files: said so; a whole v1.2 root: asked for its val/ folder
+    (empty / "DR_X_obs.csv").write_text("case_id\n")
+    with pytest.raises(SubmissionError, match="hold the history only"):
+        score_submission(sub, empty)
+    root = tmp_path / "root"
+    (root / "maps").mkdir(parents=True)
+    (root / "val").mkdir()
+    with pytest.raises(SubmissionError, match="give its val/ folder"):
+        score_submission(sub, root)
 
 
 def test_duplicate_rows_and_missing_columns(tmp_path, gt):

@@ -694,6 +694,11 @@ def find_ground_truth(gt_dir: str | Path) -> dict[str, Path]:
     gt_dir = Path(gt_dir)
     if not gt_dir.is_dir():
         raise SubmissionError("ground truth must be a directory of case files", file=gt_dir)
+    if (gt_dir / "maps").is_dir() and (gt_dir / "val").is_dir():
+        # a whole v1.2 root holds every split: its train files would clash with val's
+        raise SubmissionError("this is an INTERACTION root (maps/, val/, ...): give its val/ "
+                              "folder (the split the submission predicts) as the ground truth",
+                              file=gt_dir)
     out: dict[str, Path] = {}
     for p in glob_csv(gt_dir, "**/*"):
         stem = csv_stem(p)
@@ -704,7 +709,11 @@ def find_ground_truth(gt_dir: str | Path) -> dict[str, Path]:
             raise SubmissionError(f"two ground-truth files for scenario {sc}: {out[sc]}", file=p)
         out[sc] = p
     if not out:
-        raise SubmissionError("no ground-truth case files (*.csv, *.csv.gz) found", file=gt_dir)
+        obs = [p for p in glob_csv(gt_dir, "**/*") if csv_stem(p).endswith("_obs")]
+        why = (f": its {len(obs)} *_obs file(s) hold the history only (a test split has no "
+               "ground truth)") if obs else ""
+        raise SubmissionError(f"no ground-truth case files (*.csv, *.csv.gz) found{why}",
+                              file=gt_dir)
     return out
 
 
