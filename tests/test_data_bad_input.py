@@ -102,7 +102,8 @@ def test_nan_or_inf(tmp_path, value):
     p = write(tmp_path, _with_cell(case_rows(), 10, "y", value))
     err = fails(read_case_file, p)
     assert_names(err, p, 12, "y")
-    assert "finite" in str(err)
+    assert "finite" in str(err) and "leave the cell empty" in str(err)
+    assert "np.float64" not in str(err)  # the value as Python writes it: nan, inf
 
 
 def test_empty_required_cell(tmp_path):

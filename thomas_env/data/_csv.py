@@ -85,6 +85,12 @@ def csv_stem(path: Path) -> str:
     return Path(path).stem
 
 
+def _not_finite(value) -> str:
+    """The message for a NaN or infinite cell (a missing value is an empty cell)."""
+    return (f"value must be finite, got {float(value)!r} (leave the cell empty where a value is "
+            "missing)")
+
+
 def _hidden(path: Path, folder: Path) -> bool:
     """A dot-file or a file in a dot-folder or ``__MACOSX/`` below ``folder``: the AppleDouble
     ``._X.csv`` companions and resource folders that unpacking a zip on macOS or copying it to
@@ -451,7 +457,7 @@ class StringTable:
             vals_ref = vals.copy()
 
             def msg_nf(i: int) -> str:
-                return f"value must be finite, got {vals_ref[i]!r}"
+                return _not_finite(vals_ref[i])
 
             problems.add(nonfinite if bad is None else nonfinite & ~bad, column, msg_nf)
             bad = nonfinite if bad is None else bad | nonfinite
@@ -477,7 +483,7 @@ class StringTable:
         if not np.isfinite(vals).all():
             bad = ~np.isfinite(vals)
             vals_ref = vals.copy()
-            problems.add(bad, column, lambda i: f"value must be finite, got {vals_ref[i]!r}")
+            problems.add(bad, column, lambda i: _not_finite(vals_ref[i]))
         if empty is None and bad is None:
             return vals, np.ones(n, dtype=bool)
         missing = empty if bad is None else bad if empty is None else empty | bad
