@@ -783,3 +783,12 @@ def test_a_missing_map_is_said_by_the_commands_that_use_the_scenes(tmp_path, cap
     assert say in capsys.readouterr().err
     manifest = json.loads((tmp_path / "cache" / "manifest.json").read_text())
     assert manifest["data"] == str(root.resolve())  # absolute: train --cache from anywhere
+
+
+def test_a_root_without_the_split_names_the_folders_it_has(tmp_path):
+    from thomas_env.data import load_scenes
+
+    root = _v12_root(tmp_path)
+    (root / "val").rename(root / "train")
+    with pytest.raises(DataError, match="without a folder for split 'val'.*it has train beside"):
+        load_scenes(root, split="val")

@@ -477,9 +477,12 @@ class _Loader:
                 for f in self.each(tracks):
                     self.load_track_file(f, maps_dir)
                 return
+            has = sorted(d.name for d in p.iterdir() if d.is_dir() and d.name != "maps"
+                         and not d.name.startswith("."))
             raise DataError(
                 f"an INTERACTION root without a folder for split {self.split!r} (looked for "
-                f"{', '.join(SPLIT_FOLDERS.get(self.split, (self.split,)))})",
+                f"{', '.join(SPLIT_FOLDERS.get(self.split, (self.split,)))}; it has "
+                f"{', '.join(has) or 'no other folder'} beside maps/)",
                 file=p, field="split",
             )
         tracks = glob_csv(p, "*vehicle_tracks_*")
