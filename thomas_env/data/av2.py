@@ -13,7 +13,7 @@ Tracks:
   ``tracks_to_predict``; the focal track is the ``interesting_agent``;
 * AV2 object types map onto the package's types (:data:`AV2_TYPES`);
 * AV2 carries no box sizes: vehicles, buses, motorcycles and static objects get the nominal
-  footprint of their type (:data:`thomas_env.data.windows.NOMINAL_SIZES`, e.g. a car 4.5 m x
+  footprint of their type (:data:`thomas_env.data.sizes.NOMINAL_SIZES`, e.g. a car 4.5 m x
   1.9 m, ``size_valid=True``), so that collision checks, rewards and pictures see cars and not
   the 0.5 m default of unsized agents; pedestrians, cyclists and unknown objects stay unsized
   (``length = width = 0``, ``size_valid=False``, the metrics layer's documented rule);
@@ -530,7 +530,7 @@ def read_av2_scenario(path: str | Path, *, report=None, nominal_sizes: bool = Tr
             scenarios, cases, agents, agents by type, rows read and loaded, lanelets, warnings
             for dropped map relations).
         nominal_sizes: give vehicles, buses, motorcycles and static objects the nominal
-            footprint of their type (:data:`thomas_env.data.windows.NOMINAL_SIZES`, as the
+            footprint of their type (:data:`thomas_env.data.sizes.NOMINAL_SIZES`, as the
             real-traffic check's windows do), since AV2 carries no sizes; False keeps every
             agent unsized (``length = width = 0``, ``size_valid`` False).
 
@@ -546,7 +546,7 @@ def read_av2_scenario(path: str | Path, *, report=None, nominal_sizes: bool = Tr
     files = find_av2_files(path)
     agents, traj, ttp, focal, rows, scenario_id = _read_tracks(files.parquet, files.scenario_id)
     if nominal_sizes:
-        from thomas_env.data.windows import with_nominal_sizes
+        from thomas_env.data.sizes import with_nominal_sizes
 
         agents = with_nominal_sizes(agents)
     lanes, dropped = read_av2_map(files.map_json)

@@ -21,35 +21,13 @@ Rules (the same as for recorded INTERACTION track files,
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 
+from thomas_env.data.sizes import NOMINAL_SIZES, with_nominal_sizes
 from thomas_env.datatypes import FUTURE_STEPS, HISTORY_STEPS, VULNERABLE_TYPES, Scene, Source
 from thomas_env.errors import ConfigError
-
-#: type -> (length, width) [m] given to unsized agents with ``nominal_sizes``
-NOMINAL_SIZES = {
-    "car": (4.5, 1.9),
-    "truck": (8.0, 2.5),
-    "bus": (12.0, 2.6),
-    "motorcycle": (2.2, 0.9),
-    "static": (4.5, 1.9),  # Argoverse 2 "static": parked vehicles and obstacles
-}
-
-
-def with_nominal_sizes(agents):
-    """``agents`` with the unsized ones of a :data:`NOMINAL_SIZES` type given that footprint
-    (and ``size_valid`` True); pedestrians, bicycles and unknown objects stay unsized."""
-    size = np.asarray([NOMINAL_SIZES.get(str(t), (0.0, 0.0)) for t in agents.types],
-                      dtype=np.float64).reshape(-1, 2)
-    fill = ~agents.size_valid & (size[:, 0] > 0)
-    if not fill.any():
-        return agents
-    return dataclasses.replace(
-        agents, length=np.where(fill, size[:, 0], agents.length),
-        width=np.where(fill, size[:, 1], agents.width), size_valid=agents.size_valid | fill)
 
 
 def sliding_windows(scene: Scene, *, history: int = HISTORY_STEPS, future: int = FUTURE_STEPS,
