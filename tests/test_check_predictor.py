@@ -139,3 +139,93 @@ def test_custom_scenes_are_used():
     check_predictor(ConstantVelocityPredictor(), scenes=[scene])
     with pytest.raises(PredictorError, match="trajectories"):
         check_predictor(Broken("nan"), scenes=[scene])
+
+
+# ------------------------------------------------------------------ what plugin authors return
+
+
+class _Duck:
+    """Not a Predictor subclass, no predict_batch: the docs say an object with predict works."""
+
+    num_modes = 1
+
+    def predict(self, snap: Snapshot) -> JointPrediction:
+        return _cv(snap)
+
+
+def test_an_object_with_predict_only_is_checked_and_evaluated():
+    from thomas_env.evaluation import RunOptions, evaluate
+    from thomas_env.predictor import make_predictor, register_predictor
+
+    check_predictor(_Duck())
+    register_predictor("duck-test-v0", entry_point=_Duck, override=True)
+    check_predictor("duck-test-v0")
+    assert make_predictor("duck-test-v0").name == "duck-test-v0"
+    scenes = [s for s in default_check_scenes() if s.future_steps >= 30][:2]
+    res = evaluate(["duck-test-v0", _Duck()], scenes, run=RunOptions(progress=False))
+    assert len(res.results) == 2
+
+
+def test_agent_valid_given_as_a_list_and_nan_in_agents_not_forecast():
+    class Partial(Predictor):
+        num_modes = 1
+        name = "partial"
+
+        def predict(self, snap):
+            good = _cv(snap)
+            mask = [True] * snap.num_agents
+            mask[-1] = False
+            tr = good.trajectories.copy()
+            tr[:, -1] = np.nan  # an agent not forecast "may hold anything"
+            return dataclasses.replace(good, trajectories=tr, yaw=None, agent_valid=mask)
+
+    snap_scenes = [s for s in default_check_scenes() if s.num_agents > 1][:2]
+    check_predictor(Partial(), snap_scenes)  # list mask taken as an array; NaN == NaN there
+
+
+def test_a_trajectory_that_is_not_an_array_says_so():
+    tr = np.zeros((1, 2, 30, 2))
+    pred = JointPrediction(trajectories=tr.tolist(), probabilities=np.ones(1))
+    with pytest.raises(PredictorError, match="must be a numpy array, got builtins.list"):
+        pred.validate()
+
+
+def test_scored_agents_not_forecast_are_counted_and_noted(tmp_path, capsys):
+    """A predictor that forecasts only some scored agents gets distance means over those
+    alone (they count as misses): evaluate says how many, in the notes, the case records, the
+    resumed run and on stderr, so that rows are not compared unawares."""
+    from thomas_env.cli import main
+    from thomas_env.data import load_scenes
+    from thomas_env.evaluation import RunOptions, evaluate
+    from thomas_env.predictor import register_predictor
+
+    class FirstOnly(Predictor):
+        num_modes = 1
+        name = "first-only"
+
+        def predict(self, snap):
+            good = _cv(snap)
+            mask = np.zeros(snap.num_agents, bool)
+            mask[int(np.flatnonzero(snap.present)[0])] = True
+            return dataclasses.replace(good, agent_valid=mask)
+
+    scenes = load_scenes(None, split="val", max_cases=4)
+    res = evaluate([FirstOnly(), ConstantVelocityPredictor()], scenes,
+                   run=RunOptions(progress=False))
+    part, full = res.results
+    assert full.num_unforecast.sum() == 0 and "not forecast" not in full.notes.get("minADE", "")
+    assert 0 < part.num_unforecast.sum() < part.num_targets.sum()
+    assert "not forecast" in part.notes["minADE"] and "not forecast" in part.notes["minSFDE"]
+    assert "not forecast" not in part.notes.get("SMR", "")
+    recs = [r for r in res.case_records() if r["predictor"] == "first-only"]
+    assert sum(r["unforecast"] for r in recs) == part.num_unforecast.sum()
+    # a resumed run reads the counts back
+    out = tmp_path / "run"
+    evaluate([FirstOnly()], scenes, run=RunOptions(progress=False, out_dir=str(out)))
+    again = evaluate([FirstOnly()], scenes, run=RunOptions(progress=False, out_dir=str(out),
+                                                          resume=True))
+    np.testing.assert_array_equal(again.results[0].num_unforecast, part.num_unforecast)
+    register_predictor("first-only-test-v0", entry_point=FirstOnly, override=True)
+    assert main(["evaluate", "-p", "first-only-test-v0", "--max-cases", "4",
+                 "--no-progress"]) == 0
+    assert "did not forecast" in capsys.readouterr().err

@@ -427,6 +427,19 @@ def place_predictor(p: Predictor, device: str | None, precision: str | None) -> 
     return p
 
 
+def with_predict_batch(obj, name: str | None = None):
+    """``obj`` if it has ``predict_batch``; an object with ``predict`` only (not a
+    :class:`Predictor` subclass) wrapped so that ``predict_batch`` calls ``predict`` once per
+    snapshot (its ``name``, ``num_modes`` and ``supports_condition`` kept)."""
+    if callable(getattr(obj, "predict_batch", None)) or not callable(getattr(obj, "predict",
+                                                                            None)):
+        return obj
+    return FunctionPredictor(obj.predict, name=name or getattr(obj, "name", None)
+                             or type(obj).__name__,
+                             num_modes=int(getattr(obj, "num_modes", 1) or 1),
+                             supports_condition=bool(getattr(obj, "supports_condition", False)))
+
+
 def make_predictor(id: str, **kwargs) -> Predictor:
     """Instantiate the predictor registered as ``id`` with ``kwargs`` over its defaults."""
     spec = predictor_spec(id)
@@ -440,6 +453,8 @@ def make_predictor(id: str, **kwargs) -> Predictor:
                 f"entry point returned {type(obj).__name__}, which has no predict()",
                 predictor=id,
             )
+        else:
+            obj = with_predict_batch(obj, name=id)
     try:
         obj.name = id
     except AttributeError:

@@ -222,6 +222,11 @@ def _run_and_report(predictors: list, scenes: list, config, run, *, json_out: bo
         for name in result.settings.get("unconditional", []):
             _err(f"note: {name} does not read conditions: scored without the ego's future, "
                  "as the unconditional baseline (same cases, same ego left out)")
+    for r in result.results:
+        if r.num_unforecast is not None and r.num_unforecast.sum():
+            _err(f"note: {r.predictor} did not forecast {int(r.num_unforecast.sum())} of "
+                 f"{int(r.num_targets.sum())} scored agents: they count as misses, and its "
+                 "minADE/minFDE/minSADE/minSFDE average over the agents it forecast only")
     short = result.settings.get("cases_with_short_future", 0)
     if short:
         _err(f"note: {short} of {len(scenes)} case(s) log fewer than {config.future_steps} "

@@ -264,7 +264,7 @@ class JointPrediction:
         yaw: optional (L, A, T) headings [rad]; when absent, metrics that need headings
             estimate them from positions (:func:`thomas_env.geometry.estimate_yaw`).
         agent_valid: optional (A,) bool, False for agents the predictor did not forecast
-            (default: all True).
+            (default: all True; a list is taken as an array).
         marginal_trajectories: optional (A, K, T, 2) per-agent modes before any joint pairing.
         marginal_probabilities: optional (A, K) per-agent mode probabilities, each row summing
             to 1.
@@ -286,6 +286,9 @@ class JointPrediction:
     marginal_probabilities: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        # a list or tuple mask is taken as an array (its dtype is checked by validate)
+        if isinstance(self.agent_valid, (list, tuple)):
+            object.__setattr__(self, "agent_valid", np.asarray(self.agent_valid))
         # frozen: normalise the dtypes in place, as the other frozen datatypes do
         for name in _REAL_FIELDS:
             value = getattr(self, name)
@@ -350,7 +353,10 @@ class JointPrediction:
             raise PredictorError(msg, predictor=predictor, case=case, step=step, field=fld)
 
         tr = self.trajectories
-        if not isinstance(tr, np.ndarray) or tr.ndim != 4 or tr.shape[-1] != 2:
+        if not isinstance(tr, np.ndarray):
+            fail(f"must be a numpy array, got {type(tr).__module__}.{type(tr).__name__} "
+                 "(np.asarray(...); a torch tensor: .detach().cpu().numpy())", "trajectories")
+        if tr.ndim != 4 or tr.shape[-1] != 2:
             fail(f"expected an (L, A, T, 2) array, got shape {np.shape(tr)}", "trajectories")
         for name in _REAL_FIELDS:
             value = getattr(self, name)

@@ -55,6 +55,9 @@ class PredictorResult:
         num_modes: scene modes L returned by the predictor (largest seen).
         num_agents: (B,) agents per case.
         num_targets: (B,) scored agents per case.
+        num_unforecast: (B,) of those, the agents the predictor did not forecast
+            (``agent_valid`` False): left out of the distance means, counted as misses; None
+            where unknown (cases read back from a run folder written before it was recorded).
         predictions: the B predictions (:class:`~thomas_env.datatypes.JointPrediction`, in
             ``case_ids`` order) with ``RunOptions(keep_predictions=True)``, else None. Not
             part of any serialisation.
@@ -70,6 +73,7 @@ class PredictorResult:
     num_agents: np.ndarray
     num_targets: np.ndarray
     predictions: tuple | None = None
+    num_unforecast: np.ndarray | None = None
 
     @property
     def num_cases(self) -> int:
@@ -192,6 +196,8 @@ class EvaluationResult:
                     "targets": int(r.num_targets[i]),
                     "ms": _num(r.ms_per_case[i]),
                 }
+                if r.num_unforecast is not None:
+                    rec["unforecast"] = int(r.num_unforecast[i])
                 for name, vals in r.values.items():
                     rec[name] = _num(vals[i]) if r.valid[name][i] else None
                 yield rec
@@ -211,3 +217,4 @@ class ChunkScores:
     num_agents: np.ndarray  # (n,)
     num_targets: np.ndarray  # (n,)
     predictions: tuple | None = None  # (n,) JointPrediction, with keep_predictions
+    num_unforecast: np.ndarray | None = None  # (n,) scored agents without a forecast

@@ -73,10 +73,15 @@ from thomas_env.predictor import (
     check_predictions,
     make_predictor,
     place_predictor,
+    with_predict_batch,
 )
 from thomas_env.threads import apply_threads, resolve_threads
 
 BACKENDS = ("sequential", "process", "ray")
+
+#: the metrics that average over the forecast scored agents only (a missing forecast is a
+#: miss for MR / SMR / cSMR, and leaves these means)
+_DISTANCE_METRICS = ("minADE", "minFDE", "minSADE", "minSFDE")
 
 
 def _at_least(name: str, value: object, low: int, *, optional: bool = False) -> int | None:
@@ -265,7 +270,7 @@ def _resolve(p: Predictor | str) -> Predictor:
         return make_predictor(p)
     if not callable(getattr(p, "predict", None)):
         raise ConfigError(f"{p!r} is neither a predictor id nor an object with predict()")
-    return p
+    return with_predict_batch(p)
 
 
 def predict_scenes(
@@ -337,6 +342,7 @@ def score_chunk(predictor: Predictor, name: str, scenes: Sequence[Scene],
         num_agents=np.asarray([s.num_agents for s in scenes], dtype=np.int64),
         num_targets=inputs.target.sum(axis=1).astype(np.int64),
         predictions=tuple(preds) if keep_predictions else None,
+        num_unforecast=(inputs.target & ~inputs.forecast).sum(axis=1).astype(np.int64),
     )
 
 
@@ -567,19 +573,30 @@ def evaluate(
     results = []
     for (name, _), chunk_scores in zip(named, by_pred, strict=True):
         values = concat_values([c.values for c in chunk_scores])
+        unforecast = (np.concatenate([c.num_unforecast for c in chunk_scores])
+                      if all(c.num_unforecast is not None for c in chunk_scores) else None)
+        notes = {n: v.note for n, v in values.items() if v.note}
+        if unforecast is not None and unforecast.sum():
+            targets = int(sum(c.num_targets.sum() for c in chunk_scores))
+            why = (f"{int(unforecast.sum())} of {targets} scored agents not forecast: "
+                   "averaged over the forecast ones (counted as misses)")
+            for n in _DISTANCE_METRICS:
+                if n in values:
+                    notes[n] = f"{notes[n]}; {why}" if notes.get(n) else why
         results.append(
             PredictorResult(
                 predictor=name,
                 case_ids=case_ids,
                 values={n: v.value for n, v in values.items()},
                 valid={n: v.valid for n, v in values.items()},
-                notes={n: v.note for n, v in values.items() if v.note},
+                notes=notes,
                 ms_per_case=np.concatenate([c.ms for c in chunk_scores]),
                 num_modes=max(c.num_modes for c in chunk_scores),
                 num_agents=np.concatenate([c.num_agents for c in chunk_scores]),
                 num_targets=np.concatenate([c.num_targets for c in chunk_scores]),
                 predictions=(tuple(p for c in chunk_scores for p in c.predictions)
                              if run.keep_predictions else None),
+                num_unforecast=unforecast,
             )
         )
     info = config.settings()

@@ -8,7 +8,8 @@ A run with an output folder keeps, under ``<out>/run/``:
 * one ``<n>-<predictor>.jsonl`` per predictor, one line per finished case, appended (and
   flushed to disk) as each batch of cases finishes:
   ``{"case": id, "values": {metric: value}, "valid": {metric: bool}, "notes": {...},
-  "ms": ms, "num_modes": L, "num_agents": A, "num_targets": N}``.
+  "ms": ms, "num_modes": L, "num_agents": A, "num_targets": N, "num_unforecast": U}``
+  (``num_unforecast`` is absent from the records of older run folders).
 
 A run killed at any point (even with SIGKILL) loses at most the batches in flight: with
 ``resume=True`` the cases already on disk are read back (JSON floats round-trip exactly) and
@@ -155,6 +156,8 @@ class CaseStore:
                 "num_agents": int(chunk.num_agents[j]),
                 "num_targets": int(chunk.num_targets[j]),
             }
+            if chunk.num_unforecast is not None:
+                rec["num_unforecast"] = int(chunk.num_unforecast[j])
             self.done[i][cid] = rec
             lines.append(json.dumps(rec, allow_nan=False))
         if lines:
@@ -185,6 +188,9 @@ class CaseStore:
             num_modes=max(r["num_modes"] for r in recs),
             num_agents=np.asarray([r["num_agents"] for r in recs], dtype=np.int64),
             num_targets=np.asarray([r["num_targets"] for r in recs], dtype=np.int64),
+            # absent from the records of run folders written before it was recorded
+            num_unforecast=(np.asarray([r["num_unforecast"] for r in recs], dtype=np.int64)
+                            if all("num_unforecast" in r for r in recs) else None),
         )
 
     def complete(self) -> None:

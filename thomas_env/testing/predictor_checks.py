@@ -38,7 +38,7 @@ import numpy as np
 
 from thomas_env.datatypes import JointPrediction, LaneGraph, Scene, Snapshot, Trajectory
 from thomas_env.errors import PredictorError
-from thomas_env.predictor import Predictor, make_predictor
+from thomas_env.predictor import Predictor, make_predictor, with_predict_batch
 from thomas_env.testing.synthetic import synthetic_scene
 
 _ARRAY_FIELDS = (
@@ -97,10 +97,12 @@ def _compare(a: JointPrediction, b: JointPrediction, atol: float) -> str | None:
         x, y = np.asarray(x), np.asarray(y)
         if x.shape != y.shape:
             return name
+        # NaN equals NaN here: entries of agents not forecast may hold anything
+        nan_ok = bool(np.issubdtype(x.dtype, np.floating))
         if atol == 0.0:
-            if not np.array_equal(x, y):
+            if not np.array_equal(x, y, equal_nan=nan_ok):
                 return name
-        elif not np.allclose(x, y, atol=atol, rtol=0.0):
+        elif not np.allclose(x, y, atol=atol, rtol=0.0, equal_nan=nan_ok):
             return name
     return None
 
@@ -127,6 +129,7 @@ def check_predictor(
     """
     if isinstance(predictor, str):
         predictor = make_predictor(predictor)
+    predictor = with_predict_batch(predictor)
     name = str(getattr(predictor, "name", type(predictor).__name__))
     if not callable(getattr(predictor, "predict", None)):
         raise PredictorError("has no predict() method", predictor=name, field="predict")
