@@ -150,3 +150,104 @@ def test_ray_backend_from_the_cli(local_ray, capsys):
     assert code == 0
     obj = json.loads(capsys.readouterr().out)
     assert obj["settings"]["backend"] == "ray" and obj["results"][0]["cases"] == 20
+
+
+def test_more_ray_workers_than_the_cluster_has_cpus(local_ray, capsys):
+    """Actors beyond the cluster's CPUs are never scheduled: the batches handed to them used to
+    wait forever (--address to a smaller cluster). Only as many workers as CPUs start."""
+    scenes = spread_subset(load_scenes(None, split="val"), 12)
+    res = evaluate(["constant-velocity-v0"], scenes, EvaluationConfig(batch_size=2),
+                   RunOptions(progress=False, backend="ray", workers=4, threads=1))
+    assert res.results[0].num_cases == 12
+    assert "the cluster has 2 CPU(s): 2 worker(s), not 4" in capsys.readouterr().err
+
+
+def test_an_address_means_the_ray_backend():
+    from thomas_env.errors import ConfigError
+
+    assert RunOptions(address="auto", workers=2).resolved_backend == "ray"
+    with pytest.raises(ConfigError, match="needs backend='ray'"):
+        RunOptions(address="auto", workers=2, backend="process")
+
+
+def test_process_workers_exit_when_the_evaluation_is_killed(tmp_path):
+    """A parent killed with SIGKILL (or SIGTERM) cannot shut its pool down: the spawned
+    workers lived on (holding the predictors, on a GPU a CUDA context). They now watch it."""
+    import textwrap
+
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent("""
+        import multiprocessing as mp, sys, time
+        from thomas_env.evaluation.runner import _exit_with_parent
+
+        def child(parent):
+            _exit_with_parent(parent, every=0.1)
+            time.sleep(60)
+
+        if __name__ == "__main__":
+            import os
+            p = mp.get_context("spawn").Process(target=child, args=(os.getpid(),))
+            p.start()
+            print(p.pid, flush=True)
+            time.sleep(60)
+    """))
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        def gone() -> bool:  # exited (a zombie not yet reaped by PID 1 counts)
+            try:
+                stat = Path(f"/proc/{child}/stat").read_text()
+            except FileNotFoundError:
+                return True
+            return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+        while time.monotonic() < deadline:
+            if gone():
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(child, signal.SIGKILL)
+            pytest.fail("the worker outlived its killed parent")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+
+
+def test_resume_refuses_changed_weights(tmp_path, capsys):
+    """evaluate -c CKPT, interrupted, then resumed after CKPT changed (train --out rewrites it
+    every epoch): the cases read back came from the old weights, the rest would come from the
+    new ones. The manifest now holds the weights' hash."""
+    import shutil
+
+    ckpt = tmp_path / "w.pt"
+    shutil.copy(_shipped("scene-transformer-v0"), ckpt)
+    out = tmp_path / "run"
+    args = ["evaluate", "-p", "scene-transformer-v0", "-c", str(ckpt), "--max-cases", "4",
+            "--no-progress", "--json", "--out", str(out)]
+    assert main(args) == 0
+    capsys.readouterr()
+    manifest = out / "run" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    assert list(m["weights"].values())[0]
+    m["complete"] = False  # as if it had been interrupted
+    manifest.write_text(json.dumps(m))
+    assert main(args + ["--resume"]) == 0  # same weights: resumes
+    capsys.readouterr()
+    m["complete"] = False
+    manifest.write_text(json.dumps(m))
+    with open(ckpt, "ab") as f:  # other bytes (torch.load ignores the trailing ones)
+        f.write(b"\0")
+    assert main(args + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "another configuration" in err and "weights" in err
+
+
+def _shipped(pid: str) -> Path:
+    """The shipped checkpoint file of ``pid`` (its spec names it relative to the repository)."""
+    from thomas_env.predictor import predictor_spec
+
+    path = Path(predictor_spec(pid).checkpoint)
+    return path if path.is_absolute() else Path(__file__).resolve().parents[1] / path

@@ -117,8 +117,25 @@ def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
             p.name = f"{pid}[{Path(by_id[pid]).name}]"
         except AttributeError:  # a predictor with a read-only name keeps it
             pass
+        try:
+            # the weights' identity, in the run manifest: --resume refuses a changed file
+            # (train --out rewrites its checkpoint after every epoch)
+            p.weights_sha256 = file_sha256(by_id[pid])
+        except AttributeError:
+            pass
         out.append(p)
     return out
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 hex digest of a file's bytes (read in 1 MiB blocks)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 #: ``meta["data"]`` of a checkpoint trained on the bundled default data

@@ -187,11 +187,13 @@ class RunOptions:
         workers: [processes] evaluation processes or Ray actors (1: this process, the timing
             reference; ``> 1`` selects the ``"process"`` back-end unless ``backend`` says
             ``"ray"``).
-        backend: ``"sequential"``, ``"process"`` or ``"ray"``; None: ``"sequential"`` with one
-            worker, else ``"process"`` (:attr:`resolved_backend`).
-        address: Ray cluster to join with ``backend="ray"`` (``ray.init(address=...)``, e.g.
-            ``"auto"`` or ``"ray://head:10001"``); None starts a local Ray with ``workers``
-            CPUs (or uses the one already started).
+        backend: ``"sequential"``, ``"process"`` or ``"ray"``; None: ``"ray"`` with an
+            ``address``, else ``"sequential"`` with one worker and ``"process"`` with more
+            (:attr:`resolved_backend`).
+        address: Ray cluster to join (``ray.init(address=...)``, e.g. ``"auto"`` or
+            ``"ray://head:10001"``; only with the ``"ray"`` back-end); None starts a local Ray
+            with ``workers`` CPUs (or uses the one already started). ``workers`` beyond the
+            cluster's CPUs are not started (said on stderr): they would never be scheduled.
         threads: [threads] torch threads per process (this one, or each worker); None:
             :func:`thomas_env.threads.default_threads` for ``workers`` processes (1 on a 2-core
             machine), so that workers never oversubscribe the cores.
@@ -255,13 +257,19 @@ class RunOptions:
         if self.resume and self.out_dir is None:
             raise ConfigError("RunOptions.resume needs an output folder (out_dir / --out) "
                               "holding the run")
+        if self.address is not None and self.backend not in (None, "ray"):
+            raise ConfigError(f"RunOptions.address={self.address!r} joins a Ray cluster: it "
+                              f"needs backend='ray' (--backend ray), not {self.backend!r}")
         if self.resume and self.keep_predictions:
             raise ConfigError("RunOptions.keep_predictions cannot be combined with resume: the "
                               "cases read back from out_dir have no predictions")
 
     @property
     def resolved_backend(self) -> str:
-        """:attr:`backend`, or its default for :attr:`workers`."""
+        """:attr:`backend`, or its default: ``ray`` with an :attr:`address`, else by
+        :attr:`workers`."""
+        if self.backend is None and self.address is not None:
+            return "ray"
         return self.backend or ("process" if self.workers > 1 else "sequential")
 
 
@@ -351,8 +359,26 @@ def score_chunk(predictor: Predictor, name: str, scenes: Sequence[Scene],
 _WORKER_PREDICTORS: list[tuple[str, Predictor]] = []
 
 
-def _init_worker(blob: bytes, threads: int) -> None:
+def _exit_with_parent(parent: int, every: float = 1.0) -> None:
+    """Start a daemon thread that ends this worker process once ``parent`` (the evaluation's
+    process) is gone: a parent killed with SIGTERM or SIGKILL cannot stop its pool, and the
+    workers (each holding the predictors, and a CUDA context on a GPU) would live on."""
+    import os
+    import threading
+
+    def watch() -> None:
+        while True:
+            time.sleep(every)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _init_worker(blob: bytes, threads: int, parent: int | None = None) -> None:
     global _WORKER_PREDICTORS
+    if parent is not None:
+        _exit_with_parent(parent)
     apply_threads(threads)
     _WORKER_PREDICTORS = pickle.loads(blob)
 
@@ -532,10 +558,15 @@ def evaluate(
         from thomas_env.evaluation.store import CaseStore, cases_hash
 
         run_cfg = {k: v for k, v in config.settings().items() if k != "batch_size"}
-        store = CaseStore(Path(run.out_dir), {"config": run_cfg, "cases": len(scenes),
-                                              "cases_hash": cases_hash(keys),
-                                              "settings": _jsonable(run.settings)},
-                          [n for n, _ in named], resume=run.resume, force=run.force)
+        manifest = {"config": run_cfg, "cases": len(scenes), "cases_hash": cases_hash(keys),
+                    "settings": _jsonable(run.settings)}
+        # predictors that name their weights' hash (evaluate -c): a resumed run must use the
+        # same weights as the cases read back
+        weights = {n: getattr(p, "weights_sha256", None) for n, p in named}
+        if any(weights.values()):
+            manifest["weights"] = weights
+        store = CaseStore(Path(run.out_dir), manifest, [n for n, _ in named],
+                          resume=run.resume, force=run.force)
 
     parts: dict[tuple[int, int], ChunkScores] = {}
     jobs: list[tuple[int, int]] = []
@@ -664,8 +695,11 @@ def _run_process(named, chunks, jobs, config, workers, threads, on_done, keep=Fa
 
     blob = _pickled(named)
     try:
+        import os
+
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker, initargs=(blob, threads)) as pool:
+                                 initializer=_init_worker,
+                                 initargs=(blob, threads, os.getpid())) as pool:
             futs = {pool.submit(_worker_task, pi, chunks[ci], config, keep): (pi, ci)
                     for pi, ci in jobs}
             try:
@@ -727,6 +761,15 @@ def _run_ray(named, chunks, jobs, config, workers, threads, on_done, address=Non
 
     actor_cls = ray.remote(num_cpus=1)(_RayScorer)
     blob_ref = ray.put(blob)
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    if cpus < 1:
+        raise ConfigError(f"the Ray cluster (address {address!r}) has no CPU to run a worker on")
+    if workers > cpus:
+        # an actor that needs a CPU the cluster does not have is never scheduled, and the
+        # batches handed to it would wait forever
+        print(f"ray: the cluster has {cpus} CPU(s): {cpus} worker(s), not {workers}",
+              file=sys.stderr, flush=True)
+        workers = cpus
     actors = [actor_cls.remote(blob_ref, threads) for _ in range(max(1, workers))]
     todo = list(jobs)
     pending = {}
