@@ -106,6 +106,32 @@ def test_train_json_is_strict_and_counts_the_scenes_validated(data_root, tmp_pat
     assert summary["val_scenes"] == 1 and summary["final"]["val_cases"] == 1
     assert summary["final"]["val_EgoCollisionRate"] is None
 
+
+def test_resume_notes_what_changes_the_run(data_root, tmp_path, capsys):
+    """A resumed run notes a changed seed, batch, split of the step's batch (processes x
+    --accumulate: the same product is the same run, so one process with --accumulate 2 after
+    two processes is not noted) and number of training scenes; it noted only a changed
+    number of processes, even where the run was the same."""
+    out = tmp_path / "m.pt"
+    base = ["train", "-p", "scalar-marginal-v0", "--data", str(data_root), "--threads", "1",
+            "--quiet", "--no-val", "--batch-size", "2"]
+    assert main(base + ["--epochs", "1", "--out", str(out), "--accumulate", "2"]) == 0
+    capsys.readouterr()
+    ck = torch.load(out, weights_only=True)
+    assert ck["meta"]["train_scenes"] == 3 and ck["meta"]["accumulate"] == 2
+    # the same run continued: no note
+    assert main(base + ["--epochs", "2", "--out", str(tmp_path / "same.pt"), "--resume",
+                        str(out), "--accumulate", "2"]) == 0
+    assert "note: resumed" not in capsys.readouterr().err
+    # everything changed
+    assert main(base[:-1] + ["3", "--epochs", "2", "--out", str(tmp_path / "other.pt"),
+                             "--resume", str(out), "--seed", "5", "--max-scenes", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "note: resumed with seed 5, the run so far had 0" in err
+    assert "batch_size 3, the run so far had 2" in err
+    assert "1 part(s) per step (processes x --accumulate), the run so far had 2" in err
+    assert "2 training scenes, the run so far had 3" in err
+
 def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):
     assert main(["train", "--predictor", "nope-v0", "--data", str(data_root)]) == 2
     assert "no trainer for predictor 'nope-v0'" in capsys.readouterr().err

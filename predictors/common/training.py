@@ -142,6 +142,31 @@ def augmentation_from_dict(d: dict, source: str = "augment") -> Augmentation:
         raise ConfigError(f"{source}: {e}") from None
 
 
+def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
+                    train_scenes: int) -> list[str]:
+    """What a resumed run changes against the checkpoint's run (``meta``): the seed, the
+    batch, the split of each step's batch over processes x accumulation (``parts``; the same
+    product gives the same run) and the number of training scenes, each as ``"X, the run so
+    far had Y"``. Figures the checkpoint does not record are not compared."""
+    tc = meta.get("train_config") or {}
+    out = []
+    for key in ("seed", "batch_size"):
+        if key in tc and tc[key] != getattr(config, key):
+            out.append(f"{key} {getattr(config, key)}, the run so far had {tc[key]}")
+    before = None
+    if "world_size" in meta:
+        before = int(meta["world_size"]) * int(meta.get("accumulate", 1))
+    elif history and "world_size" in history[-1]:
+        before = int(history[-1]["world_size"])
+    if before is not None and before != parts:
+        out.append(f"{parts} part(s) per step (processes x --accumulate), the run so far had "
+                   f"{before}")
+    if "train_scenes" in meta and int(meta["train_scenes"]) != train_scenes:
+        out.append(f"{train_scenes} training scenes, the run so far had "
+                   f"{meta['train_scenes']}")
+    return out
+
+
 def _config_meta(config: TrainConfig) -> dict:
     """``asdict(config)`` for the checkpoint's meta, without ``augment`` when it is off (so
     that a run without augmentation writes the meta it always wrote)."""
@@ -728,6 +753,7 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     history: list[dict] = []
     start = 0
+    resumed_meta: dict = {}
     if resume is not None:
         ck = read_checkpoint(resume, arch=arch, version=version)
         _same_config(ck.get("config", {}), model_config, str(resume))
@@ -741,6 +767,7 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
         start = int(ts["epoch"])
         history = list(ts.get("history", []))
         log(f"resumed from {resume} after epoch {start}")
+        resumed_meta = ck.get("meta") or {}
         before = _checkpoint_augmentation(ck, str(resume))
         if not explicit_augment:
             augment = before  # a resumed run keeps its augmentation unless told otherwise
@@ -795,13 +822,14 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
             return net(batch) if net is not model else model.loss(batch)
 
     run_meta = {"device": str(dev), "precision": precision, "world_size": dist_.world,
-                "accumulate": k_acc, "global_batch": config.batch_size * parts}
+                "accumulate": k_acc, "global_batch": config.batch_size * parts,
+                "train_scenes": len(scenes)}
     if rt.init is not None:
         run_meta["init"] = str(rt.init)
-    if start and history and history[-1].get("world_size", dist_.world) != dist_.world:
-        log(f"note: resumed with {dist_.world} processes, the run so far had "
-            f"{history[-1].get('world_size')}: the continuation differs from an "
-            "uninterrupted run")
+    if start:
+        for what in _resume_changes(resumed_meta, history, config, parts, len(scenes)):
+            log(f"note: resumed with {what}: the continuation differs from an "
+                "uninterrupted run")
     ckpt_path = ""
     batches = None
     for epoch in range(start, config.epochs):
