@@ -251,3 +251,26 @@ def _shipped(pid: str) -> Path:
 
     path = Path(predictor_spec(pid).checkpoint)
     return path if path.is_absolute() else Path(__file__).resolve().parents[1] / path
+
+
+def test_a_torn_last_line_is_cut_before_the_run_goes_on(tmp_path):
+    """A kill can cut the last record in half; the resumed run appended right after it, so
+    the next record was glued to the torn one and a second resume stopped reading there."""
+    scenes = spread_subset(load_scenes(None, split="val"), 12)
+    cfg = EvaluationConfig(batch_size=4)
+    ref = evaluate(["kinematic-ctra-v0"], scenes, cfg, RunOptions(progress=False))
+    evaluate(["kinematic-ctra-v0"], scenes, cfg, RunOptions(progress=False, out_dir=tmp_path))
+    log = tmp_path / "run" / "0-kinematic-ctra-v0.jsonl"
+    lines = log.read_text().splitlines(keepends=True)
+    log.write_text("".join(lines[:4]) + lines[4][: len(lines[4]) // 2])  # 4 whole + a torn one
+    manifest = tmp_path / "run" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["complete"] = False
+    manifest.write_text(json.dumps(m))
+    res = evaluate(["kinematic-ctra-v0"], scenes, cfg,
+                   RunOptions(progress=False, out_dir=tmp_path, resume=True))
+    assert res.settings["resumed_cases"] == 4
+    text = log.read_text()
+    assert len(text.splitlines()) == 12 and all(json.loads(x) for x in text.splitlines())
+    for name, v in ref.results[0].values.items():
+        assert np.array_equal(v, res.results[0].values[name]), name

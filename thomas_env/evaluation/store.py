@@ -125,13 +125,21 @@ class CaseStore:
         out: dict = {}
         if not path.is_file():
             return out
-        with open(path, encoding="utf-8") as f:
+        good = 0  # bytes of the whole lines read
+        with open(path, "rb") as f:
             for line in f:
                 try:
+                    if not line.endswith(b"\n"):
+                        raise ValueError("no end of line")
                     rec = json.loads(line)
                 except ValueError:
                     break  # a line cut by the kill: the batch it belongs to is recomputed
                 out[rec["case"]] = rec
+                good += len(line)
+        if good < path.stat().st_size:
+            # cut the torn tail, so that the records appended next start on a line of their own
+            with open(path, "r+b") as f:
+                f.truncate(good)
         return out
 
     # -- API ----------------------------------------------------------------------------
