@@ -274,3 +274,11 @@ def test_a_torn_last_line_is_cut_before_the_run_goes_on(tmp_path):
     assert len(text.splitlines()) == 12 and all(json.loads(x) for x in text.splitlines())
     for name, v in ref.results[0].values.items():
         assert np.array_equal(v, res.results[0].values[name]), name
+
+
+def test_a_new_run_in_the_same_out_drops_the_old_runs_case_files(tmp_path):
+    scenes = spread_subset(load_scenes(None, split="val"), 4)
+    evaluate(["kinematic-ctra-v0"], scenes, run=RunOptions(progress=False, out_dir=tmp_path))
+    evaluate(["constant-velocity-v0"], scenes, run=RunOptions(progress=False, out_dir=tmp_path))
+    assert sorted(f.name for f in (tmp_path / "run").glob("*.jsonl")) == [
+        "0-constant-velocity-v0.jsonl"]

@@ -105,6 +105,10 @@ class CaseStore:
                 raise ConfigError(f"{self.out} holds an unfinished run: --resume continues it, "
                                   "--force starts over")
             self.folder.mkdir(parents=True, exist_ok=True)
+            mine = {self._file(i).name for i in range(len(self.predictors))}
+            for f in self.folder.glob("*.jsonl"):
+                if f.name not in mine:  # another run's predictors: not part of this run
+                    f.unlink()
             for i in range(len(self.predictors)):
                 self._file(i).write_text("", encoding="utf-8")
             self._write_manifest(complete=False)
