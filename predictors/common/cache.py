@@ -328,11 +328,11 @@ def build_cache(
                 parts = _trim_parts(parts, max_scenes, out)
     finally:
         bar.close()
-    from thomas_env.data import LoadReport
+    from thomas_env.data.report import missing_map_note
 
-    missing = LoadReport(missing_maps=sorted({m for p in parts for m in p["missing_maps"]}))
-    if missing.missing_map_note():
-        print(missing.missing_map_note(), file=sys.stderr, flush=True)
+    missing = missing_map_note(sorted({m for p in parts for m in p["missing_maps"]}))
+    if missing is not None:
+        print(missing, file=sys.stderr, flush=True)
     manifest = _merge(parts, out, cfg, predictor=predictor, data=data, split=split)
     manifest["seconds"] = time.perf_counter() - t0
     return manifest

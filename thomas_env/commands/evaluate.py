@@ -50,12 +50,11 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
     if max_cases is not None and max_cases < len(files):
         _err(f"--max-cases {max_cases}: {max_cases} of {len(files)} Argoverse 2 scenarios, "
              "evenly spread over the split (only those are read)")
-        scenes = data_mod.select_scenes(path, split=split, max_cases=max_cases)
-        return scenes, str(path)
+        return data_mod.load_av2_spread(files, max_cases), str(path)
     report = data_mod.LoadReport()
     scenes = data_mod.select_scenes(path, split=split, progress=progress, report=report)
-    if report.missing_map_note():
-        _err(report.missing_map_note())
+    if (missing := report.missing_map_note()) is not None:
+        _err(missing)
     if max_cases is not None and max_cases < len(scenes):
         _err(f"--max-cases {max_cases}: {max_cases} of {len(scenes)} cases, evenly spread "
              "over the split")

@@ -85,8 +85,8 @@ def render_case(path: str | None, case: int, predictor: str | None, out: Path, *
     report = LoadReport()
     scenes = select_scenes(None if path in (None, "", "default") else path, split=split,
                            report=report)
-    if report.missing_map_note():
-        print(report.missing_map_note(), file=sys.stderr, flush=True)
+    if (missing := report.missing_map_note()) is not None:
+        print(missing, file=sys.stderr, flush=True)
     if not 0 <= case < len(scenes):
         raise ConfigError(f"--case {case} is outside 0..{len(scenes) - 1}")
     if scenes[case].num_steps <= scenes[case].current_step + 1:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import typer
 
+from thomas_env.commands.strict_json import finite_or_none
 from thomas_env.errors import ConfigError
 
 
@@ -71,21 +72,12 @@ def register(app: typer.Typer) -> None:
                                note=lambda m: print(m, file=sys.stderr, flush=True))
         md = seed_markdown(table)
         if out is not None:
-            (out / "seeds.json").write_text(json.dumps(_finite(table), indent=2))
+            (out / "seeds.json").write_text(json.dumps(finite_or_none(table), indent=2))
             (out / "seeds.md").write_text(md)
             print(f"wrote {out / 'seeds.md'} and {out / 'seeds.json'}", file=sys.stderr)
         if json_out:
-            typer.echo(json.dumps(_finite(table)))
+            typer.echo(json.dumps(finite_or_none(table)))
         else:
             typer.echo(md, nl=False)
 
 
-def _finite(x):
-    """NaN -> None throughout (strict JSON)."""
-    if isinstance(x, float):
-        return x if x == x and abs(x) != float("inf") else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x

@@ -52,6 +52,7 @@ from pathlib import Path
 import typer
 
 from thomas_env.commands.options import device_option, precision_option
+from thomas_env.commands.strict_json import finite_or_none
 from thomas_env.errors import ConfigError, DataError
 
 
@@ -158,8 +159,8 @@ def _load(data: str | None, split: str, max_scenes: int | None) -> list:
     path = None if data in (None, "", "default") else data
     report = LoadReport()
     scenes = list(load_scenes(path, split=split, max_cases=max_scenes, report=report))
-    if report.missing_map_note() and _rank() == 0:
-        print(report.missing_map_note(), file=sys.stderr, flush=True)
+    if (missing := report.missing_map_note()) is not None and _rank() == 0:
+        print(missing, file=sys.stderr, flush=True)
     return scenes
 
 
@@ -481,7 +482,7 @@ def register(app: typer.Typer) -> None:
         if json_out:
             # strict JSON: a metric that is undefined (NaN, e.g. EgoCollisionRate without an
             # ego) is null, as in evaluate --json
-            typer.echo(json.dumps(_finite_or_none(summary), default=_jsonable, allow_nan=False))
+            typer.echo(json.dumps(finite_or_none(summary), default=_jsonable, allow_nan=False))
         else:
             final = summary.get("final", {})
             vals = {k[4:]: v for k, v in final.items() if k.startswith("val_")}
@@ -491,21 +492,6 @@ def register(app: typer.Typer) -> None:
                 typer.echo("validation: " + ", ".join(
                     f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                     for k, v in vals.items()))
-
-
-def _finite_or_none(o):
-    """``o`` with every non-finite float (NaN, inf) of its dicts and lists replaced by None."""
-    if isinstance(o, dict):
-        return {k: _finite_or_none(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite_or_none(v) for v in o]
-    import math
-
-    import numpy as np
-
-    if isinstance(o, (float, np.floating)):
-        return float(o) if math.isfinite(o) else None
-    return o
 
 
 def _jsonable(o):

@@ -37,6 +37,7 @@ an empty lane graph).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from thomas_env.data._csv import glob_csv
@@ -59,6 +60,7 @@ __all__ = [
     "LoadReport",
     "av2_folder_files",
     "av2_scenario_files",
+    "load_av2_spread",
     "default_data_dir",
     "load_dataset",
     "load_scenes",
@@ -140,6 +142,14 @@ def av2_folder_files(path: str | Path | None, split: str) -> list[Path]:
         return []
 
 
+def load_av2_spread(files: Sequence[Path], n: int,
+                    report: LoadReport | None = None) -> list[Scene]:
+    """The scenes of ``n`` of the Argoverse 2 scenario ``files`` (:func:`av2_folder_files`),
+    evenly spread, reading only those. One scene per file, in file order: the files that
+    :func:`spread_subset` picks are the scenes it would pick from loading them all."""
+    return [load_scenes(f, report=report)[0] for f in spread_subset(files, n)]
+
+
 def spread_subset(scenes, n: int) -> list[Scene]:
     """``n`` of ``scenes`` evenly spread over the sequence (``max(1, n)``; all when ``n`` is at
     least their number). Every scenario of a split sorted by scenario is represented, unlike the
@@ -180,9 +190,7 @@ def select_scenes(
         path = None if data in (None, "", "default") else data
         files = av2_folder_files(path, split)
         if files and max_cases is not None and max_cases < len(files):
-            # one scene per Argoverse 2 scenario file, in file order: the files that the
-            # spread picks are the scenes it would pick, so only those are read
-            return [load_scenes(f, report=report)[0] for f in spread_subset(files, max_cases)]
+            return load_av2_spread(files, max_cases, report=report)
         scenes = load_scenes(path, split=split, progress=progress, report=report)
     scenes = list(scenes)
     return spread_subset(scenes, max_cases) if max_cases is not None else scenes

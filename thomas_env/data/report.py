@@ -145,15 +145,8 @@ class LoadReport:
         return self
 
     def missing_map_note(self) -> str | None:
-        """One line for the commands that load scenes to evaluate, train on or draw: which
-        scenarios had no map (None when every map was found)."""
-        if not self.missing_maps:
-            return None
-        names = ", ".join(self.missing_maps[:5])
-        more = f" and {len(self.missing_maps) - 5} more" if len(self.missing_maps) > 5 else ""
-        return (f"warning: no map for scenario(s) {names}{more} (looked for maps/<scenario>.osm "
-                "or .osm_xy beside the files): their scenes have an empty lane graph, which "
-                "changes every prediction that reads the map")
+        """:func:`missing_map_note` of :attr:`missing_maps`."""
+        return missing_map_note(self.missing_maps)
 
     # -- output --------------------------------------------------------------------------
 
@@ -177,3 +170,15 @@ class LoadReport:
             "warnings": list(self.warnings),
             "missing_maps": list(self.missing_maps),
         }
+
+
+def missing_map_note(scenarios: list[str]) -> str | None:
+    """One line for the commands that load scenes to evaluate, train on or draw: which
+    ``scenarios`` had no map (None when none is missing)."""
+    if not scenarios:
+        return None
+    names = ", ".join(scenarios[:5])
+    more = f" and {len(scenarios) - 5} more" if len(scenarios) > 5 else ""
+    return (f"warning: no map for scenario(s) {names}{more} (looked for maps/<scenario>.osm "
+            "or .osm_xy beside the files): their scenes have an empty lane graph, which "
+            "changes every prediction that reads the map")

@@ -338,8 +338,8 @@ def run_benchmark(config: BenchmarkConfig | None = None, run: RunOptions | None 
         where = "given scenes" if data is None else str(data)
     report = LoadReport()
     scenes = select_scenes(data, split=split, scenes=scenes, report=report)
-    if report.missing_map_note():
-        print(report.missing_map_note(), file=sys.stderr, flush=True)
+    if (missing := report.missing_map_note()) is not None:
+        print(missing, file=sys.stderr, flush=True)
     max_cases = config.max_cases
     if max_cases is not None and max_cases < len(scenes):
         note(f"max_cases={max_cases}: {max_cases} of {len(scenes)} cases, evenly spread "
