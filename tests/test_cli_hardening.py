@@ -305,3 +305,36 @@ def test_some_cases_with_a_short_future_are_counted():
     res = evaluate(["constant-velocity-v0"], scenes, run=RunOptions(progress=False))
     assert res.settings["cases_with_short_future"] == 1
     assert res.results[0].valid["minADE"].tolist() == [False, True, True]
+
+
+ENTRY = """\
+import atexit, sys
+from pathlib import Path
+marker = Path(sys.argv.pop(1))
+atexit.register(marker.write_text, "torn down")
+from thomas_env.cli import entry
+entry()
+"""
+
+
+@pytest.mark.parametrize("world", [None, "2"])
+def test_a_torchrun_worker_leaves_without_teardown_output_flushed_and_code_kept(tmp_path, world):
+    # under torchrun (WORLD_SIZE > 1) the program ends with os._exit after flushing: no
+    # interpreter teardown (where torch 2.13's leaked gloo threads can abort a finished run),
+    # yet stdout, which a pipe buffers, arrives whole and the exit code is main()'s
+    script = tmp_path / "entry.py"
+    script.write_text(ENTRY)
+    env = {k: v for k, v in __import__("os").environ.items()
+           if k not in ("WORLD_SIZE", "RANK", "THOMAS_ENV_DEBUG")}
+    if world is not None:
+        env["WORLD_SIZE"] = world
+    ok, bad = tmp_path / "ok.txt", tmp_path / "bad.txt"
+    r = subprocess.run([sys.executable, str(script), str(ok), "list", "--json"], cwd=REPO,
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "constant-velocity-v0" in json.dumps(json.loads(r.stdout))
+    e = subprocess.run([sys.executable, str(script), str(bad), "evaluate", "--predictor",
+                        "no-such-predictor"], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert e.returncode == 2 and "no-such-predictor" in e.stderr
+    assert ok.exists() == bad.exists() == (world is None)

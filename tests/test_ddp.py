@@ -41,7 +41,7 @@ pytestmark = [
                        reason="this torch has no torch.distributed with the gloo backend"),
 ]
 
-# Runs `thomas-env train` like `-m thomas_env`, recording every checkpoint write with the
+# Runs `thomas-env train` as `-m thomas_env` does (cli.entry), recording every checkpoint write with the
 # rank that made it (the write itself is unchanged).
 SPY = """\
 import os, sys
@@ -56,8 +56,8 @@ def _spy(path, **kw):
     return _save(path, **kw)
 
 tr.save_checkpoint = _spy
-from thomas_env.cli import main
-sys.exit(main())
+from thomas_env.cli import entry
+entry()
 """
 
 

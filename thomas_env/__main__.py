@@ -1,5 +1,3 @@
-import sys
+from thomas_env.cli import entry
 
-from thomas_env.cli import main
-
-sys.exit(main())
+entry()

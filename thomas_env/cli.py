@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+from typing import NoReturn
 
 import typer
 
@@ -108,5 +109,39 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _torchrun_worker() -> bool:
+    """This process is one of several of a torchrun launch (``WORLD_SIZE`` > 1)."""
+    try:
+        return int(os.environ.get("WORLD_SIZE", "1") or 1) > 1
+    except ValueError:
+        return False
+
+
+def entry() -> NoReturn:
+    """The ``thomas-env`` program and ``python -m thomas_env``: :func:`main`, then exit with
+    its code.
+
+    A worker of a torchrun launch (``WORLD_SIZE`` > 1) leaves with :func:`os._exit` once its
+    stdout and stderr are flushed, skipping the interpreter's teardown. In torch 2.13 a
+    ``DistributedDataParallel`` model keeps its gloo process group alive after
+    ``destroy_process_group()``: its store thread, transport thread and two worker threads
+    were still running after it and a ``gc.collect()`` (measured here with two CPU
+    processes; without DDP they stop). One CI run saw rank 1 of a finished two-process run
+    abort in that teardown ("terminate called without an active exception", SIGABRT), so
+    torchrun reported a failed run after training had ended and the checkpoint was written.
+    Nothing is left to tear down there: checkpoints and logs are closed by the time
+    :func:`main` returns.
+    """
+    code = main()
+    if _torchrun_worker():
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed or broken pipe: nothing more to write
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
