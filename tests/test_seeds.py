@@ -13,9 +13,11 @@ import torch
 from thomas_env.cli import main
 from thomas_env.errors import ConfigError
 from thomas_env.evaluation.seeds import (
+    SEED_METRICS,
     SeedGroup,
     _diff,
     checkpoint_seed,
+    metric_bounds,
     parse_group,
     run_seed_table,
     seed_markdown,
@@ -41,6 +43,49 @@ def test_t_interval_of_three_runs():
     one = t_interval([5.0, float("nan")])  # NaN dropped: one run, no width
     assert one == {"mean": 5.0, "low": 5.0, "high": 5.0, "n": 1}
     assert t_interval([])["n"] == 0 and math.isnan(t_interval([])["mean"])
+
+
+def test_intervals_are_cut_to_the_range_a_figure_can_take():
+    # two runs of SMR 10 % and 20 %: the t interval is 15 +- 12.706 * 7.07 / 1.41 = -48.5 %
+    # to 78.5 %, below 0 %; cut to [0, 1] it keeps its upper end and says it was cut
+    raw = t_interval([0.10, 0.20])
+    assert raw["low"] == pytest.approx(0.15 - 12.706 * 0.05) and "clipped" not in raw
+    cut = t_interval([0.10, 0.20], metric_bounds("SMR"))
+    assert cut["low"] == 0.0 and cut["high"] == raw["high"] and cut["clipped"] is True
+    assert cut["mean"] == raw["mean"]
+    hi = t_interval([0.90, 0.99], metric_bounds("SCR"))
+    assert hi["high"] == 1.0 and hi["low"] > 0.0 and hi["clipped"]
+    # a narrow interval inside the range is left alone
+    assert "clipped" not in t_interval([0.50, 0.51], metric_bounds("MR"))
+    # differences of rates lie in [-1, 1]; minSFDE >= 0, its differences unbounded
+    assert metric_bounds("SMR", difference=True) == (-1.0, 1.0)
+    assert t_interval([1.0, 9.0], metric_bounds("minSFDE"))["low"] == 0.0
+    free = t_interval([-1.0, 9.0], metric_bounds("minSFDE", difference=True))
+    assert "clipped" not in free and free["low"] < -40
+
+
+def test_seed_markdown_and_json_never_show_a_rate_outside_its_range():
+    runs = [{"seed": s, "checkpoint": None, "SMR": v, "minSFDE": 1.0 + v, "cSMR": v,
+             "SCR": 0.0, "MR": v} for s, v in ((0, 0.10), (1, 0.20))]
+    other = [{"seed": s, "checkpoint": None, "SMR": v, "minSFDE": 1.0, "cSMR": v,
+              "SCR": 0.0, "MR": v} for s, v in ((0, 0.90), (1, 0.95))]
+    groups = {}
+    for name, rr in (("a", runs), ("b", other)):
+        groups[name] = {"runs": rr, **{m: t_interval([r[m] for r in rr], metric_bounds(m))
+                                       for m in SEED_METRICS}}
+    table = {"metrics": list(SEED_METRICS), "k": 6, "datasets": {"x": {
+        "cases": 3, "groups": groups, "diffs": {"a - b": _diff(runs, other)}}}}
+    for g in groups.values():
+        for m in SEED_METRICS:
+            if m != "minSFDE":
+                assert 0.0 <= g[m]["low"] <= g[m]["high"] <= 1.0, (m, g[m])
+    for m in SEED_METRICS:
+        if m != "minSFDE":
+            d = table["datasets"]["x"]["diffs"]["a - b"][m]
+            assert -1.0 <= d["low"] <= d["high"] <= 1.0
+    md = seed_markdown(table)
+    assert "[0.0, " in md and "cut to the range" in md
+    assert "-" + "48.5" not in md
 
 
 def _ckpt(tmp_path, name, seed):

@@ -14,7 +14,8 @@ with 95 % Student-t intervals over the runs (``thomas-env seeds``).
 A group is one model: a predictor id and the checkpoints of its training runs (one per seed),
 or the predictor's shipped weights (one run, no interval). Every run is scored on every data
 set; a group's figure is the mean over its runs with the two-sided 95 % t interval
-``mean +- t(0.975, n-1) * sd / sqrt(n)`` over the n runs. Differences between two groups are
+``mean +- t(0.975, n-1) * sd / sqrt(n)`` over the n runs, cut to the range the figure can
+take (rates in [0, 1], distances >= 0). Differences between two groups are
 taken seed by seed (the run trained with seed s of one against seed s of the other; seeds are
 read from the checkpoints) and given the same t interval over the differences; a group with a
 single run (a deterministic baseline, shipped weights) is subtracted from every run of the other.
@@ -55,11 +56,20 @@ def t95(df: int) -> float:
     return z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
 
 
-def t_interval(values: Sequence[float]) -> dict:
+def t_interval(values: Sequence[float], bounds: tuple[float, float] | None = None) -> dict:
     """Mean and 95 % t interval of ``values`` (NaNs dropped).
 
+    Args:
+        values: one figure per run.
+        bounds: the range the figure can take (a rate: ``(0, 1)``; a difference of rates:
+            ``(-1, 1)``; a distance: ``(0, inf)``). The interval is cut to it: the t interval
+            of few runs reaches past it (two runs of SMR 0.10 and 0.20 give -48.5 % to 78.5 %),
+            and the cut one covers the mean whenever the uncut one does. ``"clipped"`` then
+            says so.
+
     Returns:
-        ``{"mean", "low", "high", "n"}``; with one value low = high = mean, with none all NaN.
+        ``{"mean", "low", "high", "n"}`` (and ``"clipped": True`` where cut); with one value
+        low = high = mean, with none all NaN.
     """
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
@@ -70,7 +80,20 @@ def t_interval(values: Sequence[float]) -> dict:
     if n < 2:
         return {"mean": mean, "low": mean, "high": mean, "n": n}
     half = t95(n - 1) * float(v.std(ddof=1)) / math.sqrt(n)
-    return {"mean": mean, "low": mean - half, "high": mean + half, "n": n}
+    out = {"mean": mean, "low": mean - half, "high": mean + half, "n": n}
+    if bounds is not None:
+        lo, hi = max(out["low"], bounds[0]), min(out["high"], bounds[1])
+        if (lo, hi) != (out["low"], out["high"]):
+            out.update(low=lo, high=hi, clipped=True)
+    return out
+
+
+def metric_bounds(metric: str, *, difference: bool = False) -> tuple[float, float]:
+    """The range of a seed-table figure: rates (fractions) in [0, 1], distances in [0, inf);
+    a difference of two rates in [-1, 1], of two distances unbounded."""
+    if metric == "minSFDE":
+        return (-math.inf, math.inf) if difference else (0.0, math.inf)
+    return (-1.0, 1.0) if difference else (0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -268,10 +291,11 @@ def run_seed_table(groups: Sequence[SeedGroup], datasets: Mapping[str, Sequence 
                     rec["standing_moved_share"] = row["standing_moved_share"]
                 gr.append(rec)
             ds["groups"][g.name] = {"runs": gr, **{
-                m: t_interval([_nan(r[m]) for r in gr]) for m in SEED_METRICS}}
+                m: t_interval([_nan(r[m]) for r in gr], metric_bounds(m))
+                for m in SEED_METRICS}}
             if any("standing_moved_share" in r for r in gr):
                 ds["groups"][g.name]["standing_moved_share"] = t_interval(
-                    [_nan(r.get("standing_moved_share")) for r in gr])
+                    [_nan(r.get("standing_moved_share")) for r in gr], (0.0, 1.0))
         for a, b in diffs:
             ds["diffs"][f"{a} - {b}"] = _diff(ds["groups"][a]["runs"], ds["groups"][b]["runs"])
         out["datasets"][ds_name] = ds
@@ -291,8 +315,9 @@ def _diff(ra: list[dict], rb: list[dict]) -> dict:
         pairs = [(x, by_seed[x["seed"]]) for x in ra if x["seed"] in by_seed]
     if not pairs:
         return {"note": "no common seeds"} | {m: t_interval([]) for m in SEED_METRICS}
-    return {"pairs": len(pairs), **{m: t_interval([_nan(x[m]) - _nan(y[m]) for x, y in pairs])
-                                    for m in SEED_METRICS}}
+    return {"pairs": len(pairs), **{
+        m: t_interval([_nan(x[m]) - _nan(y[m]) for x, y in pairs],
+                      metric_bounds(m, difference=True)) for m in SEED_METRICS}}
 
 
 def _cell(iv: dict, metric: str, *, signed: bool = False) -> str:
@@ -317,7 +342,8 @@ def seed_markdown(table: dict) -> str:
             lines += [f"**{ds_name}**: skipped ({ds['skipped']})", ""]
             continue
         lines += [f"**{ds_name}** ({ds['cases']} cases, K = {table['k']}; mean [95 % t interval "
-                  "over training runs]; minSFDE in m, rates in %)", ""]
+                  "over training runs, cut to the range a figure can take]; minSFDE in m, "
+                  "rates in %)", ""]
         standing = any("standing_moved_share" in g for g in ds["groups"].values())
         head = ["model", "runs", *(f"{m}{' [%]' if m != 'minSFDE' else ' [m]'}" for m in metrics)]
         if standing:

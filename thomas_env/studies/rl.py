@@ -180,7 +180,9 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
     summary = {}
     for condition in cfg.conditions:
         rs = [r for r in runs if r["condition"] == condition]
-        summary[condition] = {m: t_interval([r[m] for r in rs])
+        # a collision rate lies in [0, 1]: its interval is cut there, as the seed tables'
+        summary[condition] = {m: t_interval([r[m] for r in rs],
+                                            (0.0, 1.0) if m == "collision_rate" else None)
                               for m in ("collision_rate", "progress", "return")}
     return {"config": asdict(cfg), "train_cases": len(train), "eval_cases": len(val),
             "runs": runs, "summary": summary,
