@@ -132,6 +132,28 @@ def test_resume_notes_what_changes_the_run(data_root, tmp_path, capsys):
     assert "1 part(s) per step (processes x --accumulate), the run so far had 2" in err
     assert "2 training scenes, the run so far had 3" in err
 
+@pytest.mark.parametrize("local_world, expected", [(None, 8), ("2", 4), ("16", 1)])
+def test_default_threads_split_the_cores_between_a_nodes_processes(
+        data_root, tmp_path, capsys, monkeypatch, local_world, expected):
+    """--threads defaulted to 2 per process whatever the machine: two torchrun processes on 2
+    cores ran 4 threads. It is now (cores - 1) // LOCAL_WORLD_SIZE, 1 to 8, as evaluate's;
+    the number used is recorded in the checkpoint's command and train_config."""
+    monkeypatch.setattr("thomas_env.threads.available_cores", lambda: 9)
+    monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+    if local_world is not None:  # WORLD_SIZE stays unset: this process trains alone
+        monkeypatch.setenv("LOCAL_WORLD_SIZE", local_world)
+    out = tmp_path / "m.pt"
+    assert main(["train", "-p", "scalar-marginal-v0", "--data", str(data_root), "--epochs",
+                 "1", "--quiet", "--no-val", "--out", str(out)]) == 0
+    ck = torch.load(out, weights_only=True)
+    assert ck["meta"]["train_config"]["threads"] == expected
+    assert f"--threads {expected}" in ck["meta"]["command"]
+    capsys.readouterr()
+    assert main(["train", "-p", "scalar-marginal-v0", "--data", str(data_root), "--threads",
+                 "-1"]) == 2
+    assert "threads must be a positive integer" in capsys.readouterr().err
+
+
 def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):
     assert main(["train", "--predictor", "nope-v0", "--data", str(data_root)]) == 2
     assert "no trainer for predictor 'nope-v0'" in capsys.readouterr().err

@@ -54,6 +54,7 @@ import typer
 from thomas_env.commands.options import device_option, precision_option
 from thomas_env.commands.strict_json import finite_or_none
 from thomas_env.errors import ConfigError, DataError
+from thomas_env.threads import resolve_threads
 
 
 class TrainerTable(MutableMapping):
@@ -196,6 +197,17 @@ def _takes(fn, name: str) -> bool:
     return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
 
 
+def _local_processes() -> int:
+    """Training processes on this node: torchrun's ``LOCAL_WORLD_SIZE`` (1 otherwise). The
+    default ``--threads`` splits the node's cores between them: each process's own pool of
+    the old fixed default of 2 made 4 threads of two processes on 2 cores (torch measured
+    4.5x slower with 2 threads than with 1 on a loaded 2-core machine)."""
+    try:
+        return max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1") or 1))
+    except ValueError:
+        return 1
+
+
 def _rank() -> int:
     """This process's rank under torchrun (0 otherwise)."""
     try:
@@ -291,7 +303,10 @@ def register(app: typer.Typer) -> None:
         val_split: str = typer.Option("val", "--val-split", help="Split of --val-data."),
         no_val: bool = typer.Option(False, "--no-val", help="Skip per-epoch validation."),
         batch_size: int = typer.Option(None, "--batch-size", help="Scenes per step."),
-        threads: int = typer.Option(2, "--threads", help="torch CPU threads."),
+        threads: int = typer.Option(
+            None, "--threads", help="torch CPU threads per process (default: (cores - 1) // "
+            "processes on this node, 1 to 8; under torchrun the node's processes are "
+            "LOCAL_WORLD_SIZE)."),
         max_scenes: int = typer.Option(None, "--max-scenes", help="Use at most this many "
                                        "training scenes."),
         max_val_scenes: int = typer.Option(None, "--max-val-scenes", help="Validate on at most "
@@ -353,6 +368,7 @@ def register(app: typer.Typer) -> None:
                               "continues one: give one of them")
         if init is not None and not init.is_file():
             raise ConfigError(f"--init {init}: no such checkpoint file")
+        threads = resolve_threads(threads or None, workers=_local_processes())
         overrides = _model_config(model_config)
         augment = augmentation_of(rotate=augment_rotate, reflect=augment_reflect,
                                   agent_dropout=augment_dropout,
