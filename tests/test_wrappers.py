@@ -84,22 +84,38 @@ def test_slot_env_passes_the_parallel_api_and_keeps_a_fixed_agent_set():
     env = slot_parallel_env(scenes=synthetic(1), num_slots=12)
     obs, infos = env.reset(seed=0)
     assert env.agents == env.possible_agents == [f"slot_{i}" for i in range(12)]
-    live = [s for s, a in env.slot_agent.items() if a is not None]
-    assert len(live) == 9  # the late agent is background under controlled="initial"
+    live_slots = [s for s, a in env.slot_agent.items() if a is not None]
+    assert len(live_slots) == 9  # the late agent is background under controlled="initial"
     space = env.observation_space("slot_0")
     assert all(space.contains(o) for o in obs.values())
     assert not obs["slot_11"].any() and infos["slot_11"]["agent"] is None
     rng = np.random.default_rng(0)
+    offroad_step, t, last = None, 0, {}
     while env.agents:
         acts = {s: rng.uniform(-1, 1, 2).astype(np.float32) for s in env.agents}
         acts["slot_0"] = np.array([-10.0, 1.0], np.float32)  # drives off the road
+        live = set(env.par_env.agents)
         obs, rew, term, trunc, infos = env.step(acts)
+        t += 1
+        # each slot's info on its agent's last live step
+        last.update({s: i for s, i in infos.items() if i["agent"] in live})
+        if offroad_step is None and infos["slot_0"].get("offroad"):
+            offroad_step = t
         assert set(obs) == set(env.possible_agents)
         if env.agents:
             assert not any(term.values()) and not any(trunc.values())
             assert env.agents == env.possible_agents
             assert rew["slot_11"] == 0.0 and not obs["slot_11"].any()
-    assert all(trunc.values())
+    # every slot is done at the end: terminated where its agent's episode was (a collision or
+    # off-road, even steps before the end; every slot was reported truncated), truncated
+    # where its agent reached the end or there was none. slot_0 left the road early.
+    assert offroad_step is not None and offroad_step < t
+    assert term["slot_0"] and not trunc["slot_0"]
+    ended = {s: bool(last.get(s, {}).get("collided") or last.get(s, {}).get("offroad"))
+             for s in env.possible_agents}
+    assert 1 < sum(ended.values()) < len(live_slots)  # both kinds occur
+    for s in env.possible_agents:
+        assert (term[s], trunc[s]) == (ended[s], not ended[s]), s
 
 
 def test_supersuit_vectorisation_for_stable_baselines3():
@@ -132,6 +148,31 @@ def test_rllib_parallel_pettingzoo_env():
         assert "__all__" in term
         if term["__all__"] or trunc["__all__"]:
             break
+
+
+def test_rllib_env_ends_an_episode_whose_slots_end_with_mixed_flags():
+    # one slot crashes (terminated), the others run to the end (truncated): RLlib's own
+    # wrapper set neither __all__, so the episode never ended and the next step raised
+    pytest.importorskip("ray", reason="ray[rllib] is not installed (optional extra 'ray')")
+    from thomas_env.env.wrappers import rllib_env
+
+    env = rllib_env(scenes=synthetic(1), num_slots=12)
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    steps = 0
+    while steps < 200:
+        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in obs}
+        acts["slot_0"] = np.array([-10.0, 1.0], np.float32)  # drives off the road
+        obs, rew, term, trunc, infos = env.step(acts)
+        steps += 1
+        if term["__all__"] or trunc["__all__"]:
+            break
+    assert trunc["__all__"] and not term["__all__"]
+    assert term["slot_0"] and not trunc["slot_0"]
+    assert any(trunc[s] for s in obs)
+    assert env.par_env.agents == [] and steps > 1  # ended where the slot env's episode did
+    obs, _ = env.reset(seed=1)  # and the next one starts
+    assert set(obs) == set(env.par_env.possible_agents)
 
 
 def test_single_agent_env_class_is_gymnasium():

@@ -18,7 +18,10 @@ and leave, so this wrapper exposes ``num_slots`` fixed agents ``slot_0 .. slot_{
 reset slot ``i`` is bound to the ``i``-th controlled agent present (``controlled="initial"`` by
 default: agents entering later are background); a slot without an agent, or whose agent has
 left, collided or gone off-road, is "black-death" padded: zero observation, reward 0, its
-actions ignored, and every slot is done together when the underlying episode ends. With
+actions ignored, and every slot is done together when the underlying episode ends: terminated
+where its agent's episode was terminated (a collision, off-road), even steps before, and
+truncated otherwise (its agent reached the end of its log or the step limit, an empty slot), so
+that a learner bootstraps only the slots whose agent could have gone on. With
 ``flatten=True`` (default) observations are flattened to one Box (SuperSuit's black-death and
 most SB3 policies want a Box)::
 
@@ -174,6 +177,8 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
         self._act = self.par_env.action_space("")
         self._zero = self._encode(empty_observation(self._dict_space))
         self.slot_agent: dict[str, str | None] = {}
+        # slot -> its agent's episode was terminated (True) or truncated (False); None: live
+        self._ended: dict[str, bool | None] = {}
 
     def _initial(self, scene) -> list[str]:
         cfg = self.par_env.config
@@ -208,6 +213,7 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
                            "pass a larger num_slots", scene=self.par_env.scene.scene_id)
         self.slot_agent = {s: (live[i] if i < len(live) else None)
                            for i, s in enumerate(self.possible_agents)}
+        self._ended = {s: None for s in self.possible_agents}
         self.agents = list(self.possible_agents)
         out_obs, out_inf = {}, {}
         for s, a in self.slot_agent.items():
@@ -228,10 +234,13 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
         out = ({}, {}, {}, {}, {})
         for s, a in self.slot_agent.items():
             here = a is not None and a in obs
+            if here and (term[a] or trunc[a]):
+                self._ended[s] = bool(term[a])
             out[0][s] = self._encode(obs[a]) if here else self._zero.copy()
             out[1][s] = float(rew[a]) if here else 0.0
-            out[2][s] = bool(done and here and term[a])
-            out[3][s] = bool(done)
+            # every slot is done with the episode; terminated where its agent's episode was
+            out[2][s] = bool(done and self._ended.get(s))
+            out[3][s] = bool(done and not self._ended.get(s))
             out[4][s] = {**infos[a], "agent": a} if here else {"agent": a}
         if done:
             self.agents = []
@@ -257,7 +266,32 @@ def rllib_env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg):
     Register it with ``ray.tune.registry.register_env("thomas_env_slots", lambda c:
     rllib_env(**c))`` (the README's RLlib recipe, which a test runs).
     """
-    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
-
     cfg = {**cfg, "flatten": True}
-    return ParallelPettingZooEnv(slot_parallel_env(scenes, predictor, **cfg))
+    return _rllib_slot_class()(slot_parallel_env(scenes, predictor, **cfg))
+
+
+_RLLIB_SLOT_CLASS: list = []
+
+
+def _rllib_slot_class():
+    """RLlib's ``ParallelPettingZooEnv`` with the episode's end for slots that end together
+    with mixed flags: its ``step`` sets ``terminateds["__all__"]`` only where every agent is
+    terminated and ``truncateds["__all__"]`` only where every one is truncated, so an episode
+    in which one slot's agent crashed (terminated) and the others ran to the end (truncated)
+    never ended and the next step raised "the episode is over". Here the episode is
+    truncated when every slot is done and not all of them terminated; each slot keeps its own
+    flag for bootstrapping."""
+    if not _RLLIB_SLOT_CLASS:
+        from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+        class RLlibSlotEnv(ParallelPettingZooEnv):
+            def step(self, action_dict):
+                obs, rew, term, trunc, infos = self.par_env.step(action_dict)
+                every = all(term.values())
+                done = all(term[a] or trunc.get(a, False) for a in term)
+                term["__all__"] = every
+                trunc["__all__"] = done and not every
+                return obs, rew, term, trunc, infos
+
+        _RLLIB_SLOT_CLASS.append(RLlibSlotEnv)
+    return _RLLIB_SLOT_CLASS[0]
