@@ -170,6 +170,35 @@ def test_an_address_means_the_ray_backend():
         RunOptions(address="auto", workers=2, backend="process")
 
 
+def test_an_unreachable_ray_address_fails_at_once_before_loading(capsys):
+    """ray.init(address=...) to a port nothing listens on retried for minutes (over 200 s
+    here) without an error; the address is now tried first and refused with a message."""
+    import socket
+
+    from thomas_env.errors import ConfigError
+    from thomas_env.evaluation.runner import check_reachable
+
+    with socket.socket() as s:  # a port that was free a moment ago: refused
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}"):
+        with pytest.raises(ConfigError, match="cannot reach the Ray cluster at .*refused"):
+            check_reachable(address)
+    with pytest.raises(ConfigError, match="cannot reach the Ray cluster"):
+        check_reachable("no-such-host.invalid:6379")
+    with socket.socket() as server:  # something listens: passes
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        check_reachable(f"127.0.0.1:{server.getsockname()[1]}")
+        check_reachable(f"[127.0.0.1]:{server.getsockname()[1]}")
+    check_reachable("auto")  # Ray finds it (or says there is none) itself
+    check_reachable("local")
+    assert main(["evaluate", "-p", "constant-velocity-v0", "--max-cases", "2", "--address",
+                 f"127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the Ray cluster" in err and "loading" not in err
+
+
 def test_process_workers_exit_when_the_evaluation_is_killed(tmp_path):
     """A parent killed with SIGKILL (or SIGTERM) cannot shut its pool down: the spawned
     workers lived on (holding the predictors, on a GPU a CUDA context). They now watch it."""

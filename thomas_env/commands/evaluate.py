@@ -324,6 +324,14 @@ def _shared(name: str):
     return typer.Option(default, flag, help=help_text)
 
 
+def _check_address(address: str | None) -> None:
+    """An unreachable --address fails before the scenes load (ray.init retries for minutes)."""
+    if address is not None:
+        from thomas_env.evaluation.runner import check_reachable
+
+        check_reachable(address)
+
+
 def register(app: typer.Typer) -> None:
     @app.command("evaluate")
     def evaluate_cmd(
@@ -411,6 +419,7 @@ def register(app: typer.Typer) -> None:
         run = RunOptions(workers=workers, backend=backend, address=address, threads=threads,
                          device=dev, precision=prec, progress=progress, out_dir=out,
                          resume=resume, force=force)
+        _check_address(address)
         preds = with_checkpoints(list(predictor), list(checkpoint))
         note = note_bundled_weights(preds, data)
         if note:
@@ -510,6 +519,7 @@ def register(app: typer.Typer) -> None:
         run = RunOptions(workers=workers, backend=backend, address=address, threads=threads,
                          device=dev, precision=prec, progress=progress, out_dir=out,
                          resume=resume, force=force)
+        _check_address(address)
         from thomas_env.predictor import BUILTINS
 
         note = note_bundled_weights(list(BUILTINS), data)

@@ -731,6 +731,39 @@ class _RayScorer:
             return pi, ci, _failure(e)
 
 
+#: seconds to wait for a Ray head's TCP port before giving up (ray.init itself retries for
+#: minutes: an unreachable address ran for over 200 s without an error)
+RAY_CONNECT_TIMEOUT_S = 10.0
+
+
+def check_reachable(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Refuse a Ray ``address`` (``HOST:PORT`` of the head's GCS, or ``ray://HOST:PORT`` of a
+    Ray Client server) whose port takes no TCP connection within ``timeout`` seconds.
+    ``auto`` and ``local`` (and anything else without a port) are left to Ray.
+
+    Raises:
+        ConfigError: the host is unknown, or nothing answers on the port.
+    """
+    import socket
+
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    host = host.strip("[]")  # [::1]:6379
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except OSError as e:
+        why = (f"no answer within {timeout:g} s" if isinstance(e, TimeoutError)
+               else (e.strerror or str(e)).lower())
+        raise ConfigError(
+            f"cannot reach the Ray cluster at {address!r} ({why}): start "
+            "one there with 'ray start --head' or check the address (HOST:6379 for the head, "
+            "ray://HOST:10001 for a Ray Client server, 'auto' for a cluster started on this "
+            "machine)") from None
+
+
 def ray_init(workers: int, address: str | None = None) -> None:
     """Join the Ray cluster at ``address``, or start a local one with ``workers`` CPUs (no
     dashboard), unless Ray is already initialised."""
@@ -742,6 +775,8 @@ def ray_init(workers: int, address: str | None = None) -> None:
         ) from e
     if ray.is_initialized():
         return
+    if address is not None:
+        check_reachable(address)
     try:
         if address is not None:
             ray.init(address=address, log_to_driver=False)
