@@ -154,6 +154,28 @@ def test_default_threads_split_the_cores_between_a_nodes_processes(
     assert "threads must be a positive integer" in capsys.readouterr().err
 
 
+def test_max_scenes_notes_when_it_reads_fewer_files_than_the_split_has(tmp_path, capsys):
+    """--max-scenes M keeps the first M scenes in file order (one INTERACTION file per
+    location): a quick run read one location without a word."""
+    root = tmp_path / "two"
+    (root / "train").mkdir(parents=True)
+    (root / "maps").mkdir()
+    scenes = [synthetic_scene(num_agents=3, seed=i) for i in range(4)]
+    write_osm(scenes[0].lanes, root / "maps" / "synthetic.osm")
+    write_osm(scenes[0].lanes, root / "maps" / "other.osm")
+    write_case_file(scenes[:2], root / "train" / "synthetic_train.csv", kind="train")
+    write_case_file(scenes[2:], root / "train" / "other_train.csv", kind="train")
+    base = ["train", "-p", "scalar-marginal-v0", "--data", str(root), "--epochs", "1",
+            "--threads", "1", "--quiet", "--no-val"]
+    assert main(base + ["--max-scenes", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "note: --max-scenes 2 takes the first 2 scenes in file order: they come from 1 of " \
+           "the split's 2 files (other_train.csv)" in err
+    for enough in (["--max-scenes", "3"], []):  # both files read: no note
+        assert main(base + enough) == 0
+        assert "--max-scenes" not in capsys.readouterr().err
+
+
 def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):
     assert main(["train", "--predictor", "nope-v0", "--data", str(data_root)]) == 2
     assert "no trainer for predictor 'nope-v0'" in capsys.readouterr().err

@@ -162,7 +162,36 @@ def _load(data: str | None, split: str, max_scenes: int | None) -> list:
     scenes = list(load_scenes(path, split=split, max_cases=max_scenes, report=report))
     if (missing := report.missing_map_note()) is not None and _rank() == 0:
         print(missing, file=sys.stderr, flush=True)
+    if max_scenes is not None and len(scenes) == max_scenes and _rank() == 0:
+        if (few := first_scenes_note(path, split, max_scenes, scenes)) is not None:
+            print(few, file=sys.stderr, flush=True)
     return scenes
+
+
+def first_scenes_note(data: str | None, split: str, max_scenes: int, scenes) -> str | None:
+    """A note where ``--max-scenes M`` took the first M scenes in file order and so read fewer
+    of the split's files than it has (None otherwise): an INTERACTION split holds one file per
+    location, so a quick run on the first 2,000 train cases learns one location, while
+    evaluate's ``--max-cases`` spreads its cases over the files. Argoverse 2 (one scenario
+    per file, in the random order of their ids) is left alone.
+    """
+    if not scenes or scenes[0].source.format == "av2":
+        return None
+    from predictors.common.cache import cache_sources
+
+    try:
+        tasks, _ = cache_sources(data, split)
+    except DataError:
+        return None
+    files = {str(Path(f).resolve()) for t in tasks for f in t}
+    used = sorted({str(Path(s.source.file).resolve()) for s in scenes if s.source.file})
+    if not used or len(used) >= len(files):
+        return None
+    names = ", ".join(Path(f).name for f in used[:3]) + (", ..." if len(used) > 3 else "")
+    return (f"note: --max-scenes {max_scenes} takes the first {max_scenes} scenes in file "
+            f"order: they come from {len(used)} of the split's {len(files)} files ({names}), "
+            "so not from all of its locations or scenario kinds (evaluate --max-cases spreads "
+            "over the files)")
 
 
 def _shared_files(train: tuple[str | None, str], val: tuple[str | None, str]) -> list[str]:
@@ -307,8 +336,9 @@ def register(app: typer.Typer) -> None:
             None, "--threads", help="torch CPU threads per process (default: (cores - 1) // "
             "processes on this node, 1 to 8; under torchrun the node's processes are "
             "LOCAL_WORLD_SIZE)."),
-        max_scenes: int = typer.Option(None, "--max-scenes", help="Use at most this many "
-                                       "training scenes."),
+        max_scenes: int = typer.Option(None, "--max-scenes", help="Use the first N "
+                                       "training scenes in file order (a note says when they "
+                                       "leave files of the split unread)."),
         max_val_scenes: int = typer.Option(None, "--max-val-scenes", help="Validate on at most "
                                            "this many scenes (evenly spaced)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON summary on stdout."),
