@@ -308,26 +308,32 @@ def test_some_cases_with_a_short_future_are_counted():
 
 
 ENTRY = """\
-import atexit, sys
+import atexit, os, sys
 from pathlib import Path
 marker = Path(sys.argv.pop(1))
 atexit.register(marker.write_text, "torn down")
+if os.environ.get("TEST_GROUP"):  # as predictors.common.training does on init_process_group
+    from thomas_env.process import PROCESS_GROUP, note_started
+    note_started(PROCESS_GROUP)
 from thomas_env.cli import entry
 entry()
 """
 
 
-@pytest.mark.parametrize("world", [None, "2"])
-def test_a_torchrun_worker_leaves_without_teardown_output_flushed_and_code_kept(tmp_path, world):
-    # under torchrun (WORLD_SIZE > 1) the program ends with os._exit after flushing: no
-    # interpreter teardown (where torch 2.13's leaked gloo threads can abort a finished run),
-    # yet stdout, which a pipe buffers, arrives whole and the exit code is main()'s
+@pytest.mark.parametrize("group", [False, True])
+def test_a_process_that_started_a_process_group_leaves_without_teardown(tmp_path, group):
+    # a process that started a torch.distributed group (train under torchrun) ends with
+    # os._exit after flushing: no interpreter teardown (where torch 2.13's leaked gloo threads
+    # can abort a finished run), yet stdout, which a pipe buffers, arrives whole and the exit
+    # code is main()'s. WORLD_SIZE alone (a pod of a PyTorchJob, say) keeps the teardown, and
+    # with it Ray's shutdown and atexit.
     script = tmp_path / "entry.py"
     script.write_text(ENTRY)
     env = {k: v for k, v in __import__("os").environ.items()
-           if k not in ("WORLD_SIZE", "RANK", "THOMAS_ENV_DEBUG")}
-    if world is not None:
-        env["WORLD_SIZE"] = world
+           if k not in ("RANK", "THOMAS_ENV_DEBUG", "TEST_GROUP")}
+    env["WORLD_SIZE"] = "2"
+    if group:
+        env["TEST_GROUP"] = "1"
     ok, bad = tmp_path / "ok.txt", tmp_path / "bad.txt"
     r = subprocess.run([sys.executable, str(script), str(ok), "list", "--json"], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=120)
@@ -337,4 +343,29 @@ def test_a_torchrun_worker_leaves_without_teardown_output_flushed_and_code_kept(
                         "no-such-predictor"], cwd=REPO, env=env, capture_output=True,
                        text=True, timeout=120)
     assert e.returncode == 2 and "no-such-predictor" in e.stderr
-    assert ok.exists() == bad.exists() == (world is None)
+    assert ok.exists() == bad.exists() == (not group)
+
+
+def test_ctrl_c_and_typer_exit_keep_their_exit_codes(capsys):
+    """Without click's standalone mode, a Ctrl-C (KeyboardInterrupt, which click turns into
+    exit code 130) and typer.Exit(code) came back as main()'s return value 0."""
+    import typer
+
+    from thomas_env import cli
+
+    @cli.app.command("zz-exit-codes")
+    def _codes(kind: str = "interrupt") -> None:
+        if kind == "interrupt":
+            raise KeyboardInterrupt
+        if kind == "exit":
+            raise typer.Exit(code=3)
+
+    try:
+        assert main(["zz-exit-codes"]) == 130
+        assert "interrupted" in capsys.readouterr().err
+        assert main(["zz-exit-codes", "--kind", "exit"]) == 3
+        assert main(["zz-exit-codes", "--kind", "ok"]) == 0
+        assert main(["zz-exit-codes", "--no-such-option"]) == 2
+    finally:
+        cli.app.registered_commands[:] = [c for c in cli.app.registered_commands
+                                          if c.name != "zz-exit-codes"]

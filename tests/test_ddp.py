@@ -56,6 +56,11 @@ def _spy(path, **kw):
     return _save(path, **kw)
 
 tr.save_checkpoint = _spy
+# a rank whose interpreter tears down leaves a file: none should (cli.entry ends a process that
+# started a process group with os._exit, see test_only_rank_0_writes...)
+import atexit
+atexit.register(lambda: (Path(os.environ["SPY_DIR"]) / f"teardown{os.environ['RANK']}.txt"
+                         ).write_text("torn down"))
 from thomas_env.cli import entry
 entry()
 """
@@ -205,7 +210,9 @@ def test_resumed_ddp_run_ends_where_the_uninterrupted_one_does_bit_for_bit(ddp_f
 def test_only_rank_0_writes_the_checkpoint_logs_and_prints_the_summary(ddp_full,
                                                                         ddp_resumed, work):
     writes = sorted(p.name for p in ddp_resumed["spy"].iterdir())
-    assert writes == ["rank0.txt"]  # rank 1 never called save_checkpoint
+    # rank 1 never called save_checkpoint; and no rank went through the interpreter's
+    # teardown (a teardownN.txt), where a finished run once aborted
+    assert writes == ["rank0.txt"]
     assert (ddp_resumed["spy"] / "rank0.txt").read_text().splitlines() == [
         str(work / "first.pt")]  # once per epoch
     assert not list(work.glob("*.tmp"))

@@ -193,6 +193,7 @@ def test_an_unreachable_ray_address_fails_at_once_before_loading(capsys):
         check_reachable(f"[127.0.0.1]:{server.getsockname()[1]}")
     check_reachable("auto")  # Ray finds it (or says there is none) itself
     check_reachable("local")
+    check_reachable("anyscale://cluster:1")  # another scheme: left to Ray
     assert main(["evaluate", "-p", "constant-velocity-v0", "--max-cases", "2", "--address",
                  f"127.0.0.1:{port}"]) == 2
     err = capsys.readouterr().err

@@ -150,29 +150,52 @@ def test_rllib_parallel_pettingzoo_env():
             break
 
 
-def test_rllib_env_ends_an_episode_whose_slots_end_with_mixed_flags():
-    # one slot crashes (terminated), the others run to the end (truncated): RLlib's own
-    # wrapper set neither __all__, so the episode never ended and the next step raised
+def test_rllib_env_ends_each_slot_with_its_own_flag_in_rllibs_episode():
+    # one slot crashes (terminated), the others run to the end (truncated). RLlib's own
+    # wrapper set neither __all__ (the episode never ended, the next step raised), and with
+    # the black-death slots ending together RLlib's episode marked every slot terminated
     pytest.importorskip("ray", reason="ray[rllib] is not installed (optional extra 'ray')")
+    from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
+
     from thomas_env.env.wrappers import rllib_env
 
     env = rllib_env(scenes=synthetic(1), num_slots=12)
-    obs, _ = env.reset(seed=0)
+    obs, infos = env.reset(seed=0)
+    assert set(obs) == {f"slot_{i}" for i in range(9)}  # slots 9..11 are empty: never seen
+    ep = MultiAgentEpisode(observation_space=env.observation_space,
+                           action_space=env.action_space)
+    ep.add_env_reset(observations=obs, infos=infos)
     rng = np.random.default_rng(0)
-    steps = 0
+    flags, steps = {}, 0
     while steps < 200:
-        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in obs}
-        acts["slot_0"] = np.array([-10.0, 1.0], np.float32)  # drives off the road
+        # as RLlib's runner: actions for the slots observed and not done
+        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in obs if a not in flags}
+        if "slot_0" in acts:
+            acts["slot_0"] = np.array([-10.0, 1.0], np.float32)  # drives off the road
         obs, rew, term, trunc, infos = env.step(acts)
+        ep.add_env_step(observations=obs, actions=acts, rewards=rew, infos=infos,
+                        terminateds=term, truncateds=trunc)
         steps += 1
+        for s in obs:
+            assert s not in flags, f"{s} reported after it left"
+            assert not (term[s] and trunc[s])
+            if term[s] or trunc[s]:
+                flags[s] = "terminated" if term[s] else "truncated"
+                crash = infos[s].get("collided") or infos[s].get("offroad")
+                assert bool(term[s]) == bool(crash), s
         if term["__all__"] or trunc["__all__"]:
+            # the slots the episode's end truncates carry only "__all__"
+            flags.update({s: "truncated" for s in obs if s not in flags})
             break
-    assert trunc["__all__"] and not term["__all__"]
-    assert term["slot_0"] and not trunc["slot_0"]
-    assert any(trunc[s] for s in obs)
-    assert env.par_env.agents == [] and steps > 1  # ended where the slot env's episode did
-    obs, _ = env.reset(seed=1)  # and the next one starts
-    assert set(obs) == set(env.par_env.possible_agents)
+    assert trunc["__all__"] and not term["__all__"] and env.par_env.agents == []
+    assert set(flags) == {f"slot_{i}" for i in range(9)}
+    assert flags["slot_0"] == "terminated" and "truncated" in flags.values()
+    for s, flag in flags.items():  # RLlib keeps each slot's own flag
+        single = ep.agent_episodes[s]
+        assert (single.is_terminated, single.is_truncated) == (flag == "terminated",
+                                                               flag == "truncated"), s
+    obs, _ = env.reset(seed=1)  # and the next episode starts with every live slot
+    assert set(obs) == {f"slot_{i}" for i in range(9)}
 
 
 def test_single_agent_env_class_is_gymnasium():

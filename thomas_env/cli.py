@@ -73,7 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit code."""
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
     try:
-        app(args=argv, standalone_mode=False)
+        # without standalone mode, click hands back the code of typer.Exit(code) and of a
+        # Ctrl-C (130, its KeyboardInterrupt turned into Exit) instead of raising them
+        rv = app(args=argv, standalone_mode=False)
+        if isinstance(rv, int) and not isinstance(rv, bool) and rv:
+            if rv == 130:
+                print("interrupted", file=sys.stderr)
+            return rv
     except ThomasEnvError as e:
         if debug or _state["debug"]:
             raise
@@ -109,20 +115,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _torchrun_worker() -> bool:
-    """This process is one of several of a torchrun launch (``WORLD_SIZE`` > 1)."""
-    try:
-        return int(os.environ.get("WORLD_SIZE", "1") or 1) > 1
-    except ValueError:
-        return False
-
-
 def entry() -> NoReturn:
     """The ``thomas-env`` program and ``python -m thomas_env``: :func:`main`, then exit with
     its code.
 
-    A worker of a torchrun launch (``WORLD_SIZE`` > 1) leaves with :func:`os._exit` once its
-    stdout and stderr are flushed, skipping the interpreter's teardown. In torch 2.13 a
+    A process that started a ``torch.distributed`` process group (``train`` under torchrun;
+    :mod:`thomas_env.process`) leaves with :func:`os._exit` once its stdout and stderr are
+    flushed, skipping the interpreter's teardown; any other exits normally (a pod that only
+    sets ``WORLD_SIZE`` keeps its Ray shutdown and ``atexit`` handlers). In torch 2.13 a
     ``DistributedDataParallel`` model keeps its gloo process group alive after
     ``destroy_process_group()``: its store thread, transport thread and two worker threads
     were still running after it and a ``gc.collect()`` (measured here with two CPU
@@ -132,8 +132,10 @@ def entry() -> NoReturn:
     Nothing is left to tear down there: checkpoints and logs are closed by the time
     :func:`main` returns.
     """
+    from thomas_env.process import PROCESS_GROUP, started
+
     code = main()
-    if _torchrun_worker():
+    if started(PROCESS_GROUP):
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()

@@ -431,6 +431,9 @@ class _Dist:
             torch.cuda.set_device(device)
         dist.init_process_group(backend, timeout=datetime.timedelta(hours=2))
         self.owned = True
+        from thomas_env.process import PROCESS_GROUP, note_started
+
+        note_started(PROCESS_GROUP)  # the CLI then exits without teardown (cli.entry)
 
     def barrier(self) -> None:
         if self.world > 1:

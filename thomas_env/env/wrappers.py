@@ -265,6 +265,11 @@ def rllib_env(scenes=None, predictor=DEFAULT_PREDICTOR, **cfg):
     ``KeyError``. Fixed slots give a fixed agent set; the flat Box suits the default encoder.
     Register it with ``ray.tune.registry.register_env("thomas_env_slots", lambda c:
     rllib_env(**c))`` (the README's RLlib recipe, which a test runs).
+
+    Unlike the black-death slots of :func:`slot_parallel_env`, a slot leaves RLlib's episode on
+    the step its agent's episode ends (terminated for a collision or off-road, truncated at
+    the end of its log or the step limit) and an empty slot never appears, so that RLlib
+    bootstraps exactly the slots whose agent could have gone on.
     """
     cfg = {**cfg, "flatten": True}
     return _rllib_slot_class()(slot_parallel_env(scenes, predictor, **cfg))
@@ -274,24 +279,58 @@ _RLLIB_SLOT_CLASS: list = []
 
 
 def _rllib_slot_class():
-    """RLlib's ``ParallelPettingZooEnv`` with the episode's end for slots that end together
-    with mixed flags: its ``step`` sets ``terminateds["__all__"]`` only where every agent is
-    terminated and ``truncateds["__all__"]`` only where every one is truncated, so an episode
-    in which one slot's agent crashed (terminated) and the others ran to the end (truncated)
-    never ended and the next step raised "the episode is over". Here the episode is
-    truncated when every slot is done and not all of them terminated; each slot keeps its own
-    flag for bootstrapping."""
+    """RLlib's ``ParallelPettingZooEnv`` for the slots, with each slot's end as RLlib needs it.
+
+    RLlib's ``MultiAgentEpisode`` reads the flags of a step where every agent is done as the
+    episode's: if any is terminated, it marks the episode and so *every* agent terminated,
+    and bootstraps none. The black-death slots all end together (a crashed agent's slot
+    terminated, the others truncated), so RLlib would bootstrap no slot of an episode with a
+    crash; and its own wrapper sets ``__all__`` only where every agent has the same flag, so
+    such an episode never ended. Here a slot leaves the episode on the step its agent's
+    episode ends, with that agent's flag and last observation, and is left out afterwards
+    (an empty slot never appears); the episode ends when the last slot does, terminated only
+    if every slot was, and the slots that the end truncates carry no flag of their own but
+    ``truncateds["__all__"]`` (a flag of their own would make RLlib, with one terminated slot
+    among the done ones, mark the episode and them terminated).
+    """
     if not _RLLIB_SLOT_CLASS:
         from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
         class RLlibSlotEnv(ParallelPettingZooEnv):
+            def reset(self, *, seed=None, options=None):
+                obs, infos = super().reset(seed=seed, options=options)
+                slots = self.par_env
+                self._left = {s for s, a in slots.slot_agent.items() if a is None}
+                self._flags: dict[str, bool] = {}
+                return ({s: o for s, o in obs.items() if s not in self._left},
+                        {s: i for s, i in infos.items() if s not in self._left})
+
             def step(self, action_dict):
                 obs, rew, term, trunc, infos = self.par_env.step(action_dict)
-                every = all(term.values())
-                done = all(term[a] or trunc.get(a, False) for a in term)
-                term["__all__"] = every
-                trunc["__all__"] = done and not every
-                return obs, rew, term, trunc, infos
+                ended = self.par_env._ended
+                out: tuple[dict, dict, dict, dict, dict] = ({}, {}, {}, {}, {})
+                for s in obs:
+                    if s in self._left:
+                        continue
+                    flag = ended.get(s)
+                    out[0][s], out[1][s], out[4][s] = obs[s], rew[s], infos[s]
+                    out[2][s] = bool(flag) if flag is not None else bool(term[s])
+                    out[3][s] = (not flag) if flag is not None else bool(trunc[s])
+                    if out[2][s] or out[3][s]:
+                        self._left.add(s)
+                        self._flags[s] = out[2][s]
+                over = not self.par_env.agents
+                every = bool(self._flags) and all(self._flags.values())
+                out[2]["__all__"] = over and every
+                out[3]["__all__"] = over and not every
+                if over and not every:
+                    # the slots truncated by the episode's end are left to "__all__": RLlib
+                    # reads "every agent done, one terminated" as a terminated episode and
+                    # would mark them terminated too
+                    for s in out[3]:
+                        if s != "__all__" and out[3][s] and not out[2][s]:
+                            out[3][s] = False
+                return out
 
         _RLLIB_SLOT_CLASS.append(RLlibSlotEnv)
     return _RLLIB_SLOT_CLASS[0]

@@ -739,13 +739,15 @@ RAY_CONNECT_TIMEOUT_S = 10.0
 def check_reachable(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
     """Refuse a Ray ``address`` (``HOST:PORT`` of the head's GCS, or ``ray://HOST:PORT`` of a
     Ray Client server) whose port takes no TCP connection within ``timeout`` seconds.
-    ``auto`` and ``local`` (and anything else without a port) are left to Ray.
+    ``auto``, ``local``, other client schemes and anything without a port are left to Ray.
 
     Raises:
         ConfigError: the host is unknown, or nothing answers on the port.
     """
     import socket
 
+    if "://" in address and not address.startswith("ray://"):
+        return  # another client scheme (anyscale://...): Ray's to resolve
     rest = address[len("ray://"):] if address.startswith("ray://") else address
     host, sep, port = rest.rpartition(":")
     if not sep or not host or not port.isdigit():

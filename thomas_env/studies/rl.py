@@ -28,7 +28,7 @@ Setup (``thomas-env rl-study``; every number is an option):
   (episodes with a collision), route progress (metres advanced along the logged route over the
   metres the log covers in the same steps, capped at 1.5) and return;
 * intervals: the mean over seeds with a 95 % Student-t interval over the seeds' means (with 3
-  seeds, t = 4.30: wide, and honest about it).
+  seeds, t = 4.30: wide, and honest about it); the collision rate's is cut to 0-100 %.
 
 The result says whether predictions help at this budget; it is the measurement, not a claim.
 """
@@ -194,7 +194,8 @@ def study_markdown(res: dict) -> str:
     c = res["config"]
     lines = [f"PPO on the ego, {c['steps']:,} steps per run, {c['seeds']} seeds per condition, "
              f"{res['train_cases']} train / {res['eval_cases']} val cases of "
-             f"{', '.join(c['scenarios'])}; mean over seeds [95 % interval].", "",
+             f"{', '.join(c['scenarios'])}; mean over seeds [95 % interval, a rate's cut to "
+             "0-100 %].", "",
              "| observation | collision rate [%] | route progress | return |",
              "|---|---|---|---|"]
     names = {"none": "no predictions", "predictions": f"predictions ({c['predictor']})",
