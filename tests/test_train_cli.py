@@ -174,6 +174,30 @@ def test_max_scenes_notes_when_it_reads_fewer_files_than_the_split_has(tmp_path,
     for enough in (["--max-scenes", "3"], []):  # both files read: no note
         assert main(base + enough) == 0
         assert "--max-scenes" not in capsys.readouterr().err
+    # the same from a feature cache of that root: by scenario (the cache's scene ids)
+    cache = tmp_path / "cache"
+    assert main(["preprocess", "--data", str(root), "--split", "train", "--out", str(cache),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    tbase = ["train", "-p", "thomas-v0", "--cache", str(cache), "--epochs", "1", "--threads",
+             "1", "--quiet", "--no-val"]
+    assert main(tbase + ["--max-scenes", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "note: --max-scenes 2 takes the first 2 scenes of the cache: they come from 1 of " \
+           "its 2 scenarios" in err
+    assert main(tbase + ["--max-scenes", "3"]) == 0
+    assert "--max-scenes" not in capsys.readouterr().err
+
+
+def test_cached_scenes_note_leaves_one_scene_per_scenario_alone():
+    from thomas_env.commands.train import first_cached_scenes_note
+
+    every = [f"{s}/{c}" for s in ("A", "B") for c in range(3)]
+    assert "1 of its 2 scenarios (A)" in first_cached_scenes_note(every[:2], every, 2)
+    assert first_cached_scenes_note(every[:4], every, 4) is None  # both scenarios
+    assert first_cached_scenes_note(every, every, 6) is None  # the whole cache
+    av2 = [f"{uuid}/0" for uuid in ("0a1", "0b2", "0c3")]  # Argoverse 2: one per scenario
+    assert first_cached_scenes_note(av2[:1], av2, 1) is None
 
 
 def test_unknown_predictor_and_bad_epochs_exit_2(data_root, capsys):

@@ -577,6 +577,11 @@ class FeatureCache:
     def scene_ids(self) -> list[str]:
         return [str(s) for s in self._index["scene_id"][: self._n]]
 
+    @property
+    def all_scene_ids(self) -> list[str]:
+        """Every scene id of the cache, also beyond ``limit``."""
+        return [str(s) for s in self._index["scene_id"]]
+
     def check(self, cfg: FeatureConfig) -> None:
         """Refuse a stale cache: one built by other feature code or for another config.
 

@@ -194,6 +194,25 @@ def first_scenes_note(data: str | None, split: str, max_scenes: int, scenes) -> 
             "over the files)")
 
 
+def first_cached_scenes_note(used: list[str], every: list[str], max_scenes: int
+                             ) -> str | None:
+    """:func:`first_scenes_note` for ``--cache``: the first M of a cache's scene ids
+    (``scenario/case``) against all of them, by scenario (an INTERACTION location). A cache of
+    one scene per scenario (Argoverse 2) is left alone."""
+    def scenario(sid: str) -> str:
+        return sid.rsplit("/", 1)[0]
+
+    if len(used) >= len(every):
+        return None
+    have, total = {scenario(s) for s in used}, {scenario(s) for s in every}
+    if len(total) == len(every) or len(have) >= len(total):
+        return None
+    names = ", ".join(sorted(have)[:3]) + (", ..." if len(have) > 3 else "")
+    return (f"note: --max-scenes {max_scenes} takes the first {max_scenes} scenes of the "
+            f"cache: they come from {len(have)} of its {len(total)} scenarios ({names}), so "
+            "not from all of its locations or scenario kinds")
+
+
 def _shared_files(train: tuple[str | None, str], val: tuple[str | None, str]) -> list[str]:
     """The files that the training data and the validation data both read (resolved paths,
     sorted): ``train`` and ``val`` are ``(data, split)`` as ``--data``/``--split`` give them.
@@ -424,6 +443,9 @@ def register(app: typer.Typer) -> None:
 
             scenes = FeatureCache(cache, limit=max_scenes)
             cache_feature_config(predictor)  # refuses trainers without feature caches
+            if max_scenes is not None and (few := first_cached_scenes_note(
+                    scenes.scene_ids, scenes.all_scene_ids, max_scenes)) is not None:
+                note(few)
             src = scenes.manifest.get("data")
             data_for_val = None if src in (None, "bundled") else src
             trained_on = (data_for_val, str(scenes.manifest.get("split") or split))
