@@ -343,7 +343,13 @@ def test_a_process_that_started_a_process_group_leaves_without_teardown(tmp_path
                         "no-such-predictor"], cwd=REPO, env=env, capture_output=True,
                        text=True, timeout=120)
     assert e.returncode == 2 and "no-such-predictor" in e.stderr
-    assert ok.exists() == bad.exists() == (not group)
+    # --debug re-raises: the traceback and exit code 1 either way, the teardown as above
+    dbg = tmp_path / "debug.txt"
+    d = subprocess.run([sys.executable, str(script), str(dbg), "--debug", "evaluate",
+                        "--predictor", "no-such-predictor"], cwd=REPO, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert d.returncode == 1 and "Traceback" in d.stderr and "no-such-predictor" in d.stderr
+    assert ok.exists() == bad.exists() == dbg.exists() == (not group)
 
 
 def test_ctrl_c_and_typer_exit_keep_their_exit_codes(capsys):

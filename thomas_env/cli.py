@@ -134,7 +134,15 @@ def entry() -> NoReturn:
     """
     from thomas_env.process import PROCESS_GROUP, started
 
-    code = main()
+    try:
+        code = main()
+    except BaseException:  # --debug re-raises: the traceback, then the same exit
+        if not started(PROCESS_GROUP):
+            raise
+        import traceback
+
+        traceback.print_exc()
+        code = 1
     if started(PROCESS_GROUP):
         for stream in (sys.stdout, sys.stderr):
             try:
