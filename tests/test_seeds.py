@@ -59,6 +59,7 @@ def test_intervals_are_cut_to_the_range_a_figure_can_take():
     assert "clipped" not in t_interval([0.50, 0.51], metric_bounds("MR"))
     # differences of rates lie in [-1, 1]; minSFDE >= 0, its differences unbounded
     assert metric_bounds("SMR", difference=True) == (-1.0, 1.0)
+    assert metric_bounds("minADE") is None  # not a seed-table figure: never cut as a rate
     assert t_interval([1.0, 9.0], metric_bounds("minSFDE"))["low"] == 0.0
     free = t_interval([-1.0, 9.0], metric_bounds("minSFDE", difference=True))
     assert "clipped" not in free and free["low"] < -40

@@ -88,12 +88,19 @@ def t_interval(values: Sequence[float], bounds: tuple[float, float] | None = Non
     return out
 
 
-def metric_bounds(metric: str, *, difference: bool = False) -> tuple[float, float]:
+#: seed-table figures that are distances [m] (>= 0); the others of SEED_METRICS are rates
+DISTANCE_METRICS = ("minSFDE",)
+
+
+def metric_bounds(metric: str, *, difference: bool = False) -> tuple[float, float] | None:
     """The range of a seed-table figure: rates (fractions) in [0, 1], distances in [0, inf);
-    a difference of two rates in [-1, 1], of two distances unbounded."""
-    if metric == "minSFDE":
+    a difference of two rates in [-1, 1], of two distances unbounded. None (no cut) for a
+    name that is neither."""
+    if metric in DISTANCE_METRICS:
         return (-math.inf, math.inf) if difference else (0.0, math.inf)
-    return (-1.0, 1.0) if difference else (0.0, 1.0)
+    if metric in SEED_METRICS:
+        return (-1.0, 1.0) if difference else (0.0, 1.0)
+    return None
 
 
 @dataclass(frozen=True)
