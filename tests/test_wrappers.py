@@ -116,6 +116,8 @@ def test_slot_env_passes_the_parallel_api_and_keeps_a_fixed_agent_set():
     assert 1 < sum(ended.values()) < len(live_slots)  # both kinds occur
     for s in env.possible_agents:
         assert (term[s], trunc[s]) == (ended[s], not ended[s]), s
+        # SB3's timeout flag, which it reads behind SuperSuit's merged "done"
+        assert infos[s].get("TimeLimit.truncated", False) == (not ended[s]), s
 
 
 def test_supersuit_vectorisation_for_stable_baselines3():
@@ -124,13 +126,17 @@ def test_supersuit_vectorisation_for_stable_baselines3():
     venv = ss.concat_vec_envs_v1(venv, 2, num_cpus=0, base_class="stable_baselines3")
     obs = venv.reset()
     assert obs.shape[0] == venv.num_envs and obs.dtype == np.float32
-    dones = 0
+    dones = timeouts = 0
     for _ in range(70):  # past the end of two 30-step episodes
         acts = np.stack([venv.action_space.sample() for _ in range(venv.num_envs)])
         obs, rew, done, infos = venv.step(acts)
         assert np.isfinite(obs).all() and np.isfinite(rew).all()
         dones += int(done.sum())
-    assert dones >= venv.num_envs
+        # SB3 bootstraps a done with a terminal observation and TimeLimit.truncated
+        timeouts += sum(bool(d and i.get("TimeLimit.truncated")
+                             and i.get("terminal_observation") is not None)
+                        for d, i in zip(done, infos, strict=True))
+    assert dones >= venv.num_envs and 0 < timeouts <= dones
     venv.close()
 
 

@@ -21,7 +21,9 @@ left, collided or gone off-road, is "black-death" padded: zero observation, rewa
 actions ignored, and every slot is done together when the underlying episode ends: terminated
 where its agent's episode was terminated (a collision, off-road), even steps before, and
 truncated otherwise (its agent reached the end of its log or the step limit, an empty slot), so
-that a learner bootstraps only the slots whose agent could have gone on. With
+that a learner bootstraps only the slots whose agent could have gone on; a truncated slot's
+info also carries ``"TimeLimit.truncated": True``, which stable-baselines3 reads behind
+SuperSuit (whose SB3 wrapper merges both flags into one ``done``). With
 ``flatten=True`` (default) observations are flattened to one Box (SuperSuit's black-death and
 most SB3 policies want a Box)::
 
@@ -242,6 +244,10 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
             out[2][s] = bool(done and self._ended.get(s))
             out[3][s] = bool(done and not self._ended.get(s))
             out[4][s] = {**infos[a], "agent": a} if here else {"agent": a}
+            if out[3][s]:
+                # SB3's timeout convention: SuperSuit's SB3 wrapper merges terminated and
+                # truncated into one "done", and SB3 bootstraps only where this is set
+                out[4][s]["TimeLimit.truncated"] = True
         if done:
             self.agents = []
         return out
