@@ -303,11 +303,16 @@ def _rllib_slot_class():
         from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
         class RLlibSlotEnv(ParallelPettingZooEnv):
+            def __init__(self, env) -> None:
+                super().__init__(env)
+                self._left: set[str] = set()  # slots out of this episode (done or empty)
+                self._flags: dict[str, bool] = {}  # slot -> it ended terminated
+
             def reset(self, *, seed=None, options=None):
                 obs, infos = super().reset(seed=seed, options=options)
                 slots = self.par_env
                 self._left = {s for s, a in slots.slot_agent.items() if a is None}
-                self._flags: dict[str, bool] = {}
+                self._flags = {}
                 return ({s: o for s, o in obs.items() if s not in self._left},
                         {s: i for s, i in infos.items() if s not in self._left})
 
