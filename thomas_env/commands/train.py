@@ -187,11 +187,16 @@ def first_scenes_note(data: str | None, split: str, max_scenes: int, scenes) -> 
     used = sorted({str(Path(s.source.file).resolve()) for s in scenes if s.source.file})
     if not used or len(used) >= len(files):
         return None
-    names = ", ".join(Path(f).name for f in used[:3]) + (", ..." if len(used) > 3 else "")
+    names = _first_names([Path(f).name for f in used])
     return (f"note: --max-scenes {max_scenes} takes the first {max_scenes} scenes in file "
             f"order: they come from {len(used)} of the split's {len(files)} files ({names}), "
             "so not from all of its locations or scenario kinds (evaluate --max-cases spreads "
             "over the files)")
+
+
+def _first_names(names: list[str]) -> str:
+    """The first three of ``names``, with ", ..." where there are more."""
+    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
 
 
 def first_cached_scenes_note(used: list[str], every: list[str], max_scenes: int
@@ -207,7 +212,7 @@ def first_cached_scenes_note(used: list[str], every: list[str], max_scenes: int
     have, total = {scenario(s) for s in used}, {scenario(s) for s in every}
     if len(total) == len(every) or len(have) >= len(total):
         return None
-    names = ", ".join(sorted(have)[:3]) + (", ..." if len(have) > 3 else "")
+    names = _first_names(sorted(have))
     return (f"note: --max-scenes {max_scenes} takes the first {max_scenes} scenes of the "
             f"cache: they come from {len(have)} of its {len(total)} scenarios ({names}), so "
             "not from all of its locations or scenario kinds")
@@ -245,23 +250,26 @@ def _takes(fn, name: str) -> bool:
     return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
 
 
+def _env_int(name: str, default: int) -> int:
+    """The integer that torchrun set in environment variable ``name`` (``default`` when it is
+    unset, empty or not an integer)."""
+    try:
+        return int(os.environ.get(name) or default)
+    except ValueError:
+        return default
+
+
 def _local_processes() -> int:
     """Training processes on this node: torchrun's ``LOCAL_WORLD_SIZE`` (1 otherwise). The
     default ``--threads`` splits the node's cores between them: each process's own pool of
     the old fixed default of 2 made 4 threads of two processes on 2 cores (torch measured
     4.5x slower with 2 threads than with 1 on a loaded 2-core machine)."""
-    try:
-        return max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1") or 1))
-    except ValueError:
-        return 1
+    return max(1, _env_int("LOCAL_WORLD_SIZE", 1))
 
 
 def _rank() -> int:
     """This process's rank under torchrun (0 otherwise)."""
-    try:
-        return int(os.environ.get("RANK", "0") or 0)
-    except ValueError:
-        return 0
+    return _env_int("RANK", 0)
 
 
 def _model_config(text: str | None) -> dict | None:
@@ -541,7 +549,7 @@ def register(app: typer.Typer) -> None:
                               "--accumulate/--workers/--init/--cache/--augment-* do not reach "
                               "it")
         summary = {**summary, "device": str(dev), "precision": prec,
-                   "world_size": int(os.environ.get("WORLD_SIZE", "1") or 1),
+                   "world_size": _env_int("WORLD_SIZE", 1),
                    "accumulate": accumulate,
                    # the scenes validated on (--max-val-scenes of them), not those loaded
                    "val_scenes": n_val}

@@ -319,28 +319,26 @@ def _rllib_slot_class():
             def step(self, action_dict):
                 obs, rew, term, trunc, infos = self.par_env.step(action_dict)
                 ended = self.par_env._ended
+                over = not self.par_env.agents
                 out: tuple[dict, dict, dict, dict, dict] = ({}, {}, {}, {}, {})
                 for s in obs:
                     if s in self._left:
                         continue
                     flag = ended.get(s)
+                    terminated = bool(flag) if flag is not None else bool(term[s])
+                    truncated = (not flag) if flag is not None else bool(trunc[s])
                     out[0][s], out[1][s], out[4][s] = obs[s], rew[s], infos[s]
-                    out[2][s] = bool(flag) if flag is not None else bool(term[s])
-                    out[3][s] = (not flag) if flag is not None else bool(trunc[s])
-                    if out[2][s] or out[3][s]:
+                    out[2][s] = terminated
+                    # a slot that the episode's end truncates is left to "__all__": RLlib
+                    # reads "every agent done, one terminated" as a terminated episode and
+                    # would mark it terminated too
+                    out[3][s] = truncated and not over
+                    if terminated or truncated:
                         self._left.add(s)
-                        self._flags[s] = out[2][s]
-                over = not self.par_env.agents
+                        self._flags[s] = terminated
                 every = bool(self._flags) and all(self._flags.values())
                 out[2]["__all__"] = over and every
                 out[3]["__all__"] = over and not every
-                if over and not every:
-                    # the slots truncated by the episode's end are left to "__all__": RLlib
-                    # reads "every agent done, one terminated" as a terminated episode and
-                    # would mark them terminated too
-                    for s in out[3]:
-                        if s != "__all__" and out[3][s] and not out[2][s]:
-                            out[3][s] = False
                 return out
 
         _RLLIB_SLOT_CLASS.append(RLlibSlotEnv)
