@@ -89,3 +89,16 @@ def test_rl_study_runs_every_condition_and_writes_its_files(tmp_path, capsys):
     for name in ("rl_study.json", "rl_study.md", "rl_study.png"):
         assert (tmp_path / name).is_file()
     assert (tmp_path / "rl_study.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_summary_intervals_are_cut_to_each_figures_range():
+    from thomas_env.studies.rl import PROGRESS_CAP, summarise
+
+    runs = [{"condition": "none", "collision_rate": c, "progress": p, "return": r}
+            for c, p, r in ((0.0, 1.5, -3.0), (0.1, 1.2, 5.0))]
+    s = summarise(runs, ["none"])["none"]
+    # two runs: t = 12.71, so the uncut intervals reach below 0 % and above the cap
+    assert s["collision_rate"]["low"] == 0.0 and s["collision_rate"]["clipped"]
+    assert s["progress"]["high"] == PROGRESS_CAP and s["progress"]["clipped"]
+    assert s["progress"]["low"] < 1.2 and s["progress"]["mean"] == pytest.approx(1.35)
+    assert "clipped" not in s["return"] and s["return"]["low"] < -3.0 < 5.0 < s["return"]["high"]

@@ -26,9 +26,10 @@ Setup (``thomas-env rl-study``; every number is an option):
   policy's initialisation);
 * evaluation: the deterministic policy on ``eval_cases`` val cases, once each: collision rate
   (episodes with a collision), route progress (metres advanced along the logged route over the
-  metres the log covers in the same steps, capped at 1.5) and return;
+  metres the log covers in the same steps, capped at :data:`PROGRESS_CAP`) and return;
 * intervals: the mean over seeds with a 95 % Student-t interval over the seeds' means (with 3
-  seeds, t = 4.30: wide, and honest about it); the collision rate's is cut to 0-100 %.
+  seeds, t = 4.30: wide, and honest about it); the collision rate's is cut to 0-100 % and the
+  route progress's at its cap.
 
 The result says whether predictions help at this budget; it is the measurement, not a claim.
 """
@@ -52,6 +53,13 @@ CONDITIONS = ("none", "predictions", "ground_truth")
 #: turn at a 1 m radius at speed and leave the road within 3 steps; measured on 10,000 PPO
 #: steps, route progress 0.54 with the defaults and 0.995 with these
 RL_DYNAMICS = (("normalize_actions", True), ("max_curvature", 0.15), ("max_accel", 4.0))
+#: an episode's route progress is capped here (an agent that races ahead of a crawling log
+#: would otherwise outweigh the rest of the evaluation)
+PROGRESS_CAP = 1.5
+#: the range of each evaluation figure, to which its interval over the seeds is cut (None:
+#: unbounded); progress can dip below 0 (a projection onto the route that moves back)
+FIGURE_BOUNDS = {"collision_rate": (0.0, 1.0), "progress": (-np.inf, PROGRESS_CAP),
+                 "return": None}
 
 
 @dataclass(frozen=True)
@@ -139,7 +147,7 @@ def evaluate_policy(model, env, episodes: int) -> dict:
         logged = float(np.nansum(np.hypot(np.diff(scene.trajectory.x[me, t0: t1 + 1]),
                                           np.diff(scene.trajectory.y[me, t0: t1 + 1]))))
         done_m = float(st.path_s[me]) - s0
-        prog.append(min(1.5, done_m / logged) if logged > 0.5 else 1.0)
+        prog.append(min(PROGRESS_CAP, done_m / logged) if logged > 0.5 else 1.0)
         coll.append(float(hit))
         rets.append(ret)
     return {"collision_rate": float(np.mean(coll)), "progress": float(np.mean(prog)),
@@ -177,16 +185,21 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
             note(f"rl-study: {condition} seed {seed}: collision {ev['collision_rate']:.3f}, "
                  f"progress {ev['progress']:.3f}, return {ev['return']:.2f} "
                  f"({train_s:.0f} s)")
-    summary = {}
-    for condition in cfg.conditions:
-        rs = [r for r in runs if r["condition"] == condition]
-        # a collision rate lies in [0, 1]: its interval is cut there, as the seed tables'
-        summary[condition] = {m: t_interval([r[m] for r in rs],
-                                            (0.0, 1.0) if m == "collision_rate" else None)
-                              for m in ("collision_rate", "progress", "return")}
     return {"config": asdict(cfg), "train_cases": len(train), "eval_cases": len(val),
-            "runs": runs, "summary": summary,
+            "runs": runs, "summary": summarise(runs, cfg.conditions),
             "seconds": time.perf_counter() - t_start}
+
+
+def summarise(runs: list[dict], conditions) -> dict:
+    """Per condition, each figure of :data:`FIGURE_BOUNDS` over its runs (one per seed): the
+    mean with its 95 % t interval, cut to the range the figure can take (as the seed tables'
+    are; ``"clipped"`` says where)."""
+    summary = {}
+    for condition in conditions:
+        rs = [r for r in runs if r["condition"] == condition]
+        summary[condition] = {m: t_interval([r[m] for r in rs], bounds)
+                              for m, bounds in FIGURE_BOUNDS.items()}
+    return summary
 
 
 def study_markdown(res: dict) -> str:
@@ -195,7 +208,7 @@ def study_markdown(res: dict) -> str:
     lines = [f"PPO on the ego, {c['steps']:,} steps per run, {c['seeds']} seeds per condition, "
              f"{res['train_cases']} train / {res['eval_cases']} val cases of "
              f"{', '.join(c['scenarios'])}; mean over seeds [95 % interval, a rate's cut to "
-             "0-100 %].", "",
+             f"0-100 %, route progress at its cap {PROGRESS_CAP}].", "",
              "| observation | collision rate [%] | route progress | return |",
              "|---|---|---|---|"]
     names = {"none": "no predictions", "predictions": f"predictions ({c['predictor']})",
