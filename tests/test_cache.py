@@ -263,3 +263,29 @@ def test_bench_gpu_and_train_run_on_the_cpu(capsys):
     assert r["device"] == "cpu" and r["gpu"] is None
     assert r["inference"]["device"] == "cpu" and r["inference"]["ms_32"] > 0
     assert r["training"]["cpu_32"]["scenes_per_s"] > 0 and r["speedup_fp32"] is None
+
+
+def test_a_split_folder_given_itself_is_one_task_per_file(tmp_path):
+    """``--data root/train/`` (a flat folder of case files, its maps one folder up) loads file
+    by file like the root's split: one task per file, in load order, so preprocess's workers
+    share it (it was one task) and train's --max-scenes note counts its files."""
+    import shutil
+
+    from predictors.common.cache import cache_sources
+    from thomas_env.data import default_data_dir
+
+    src = default_data_dir()
+    shutil.copytree(src / "maps", tmp_path / "maps")
+    shutil.copytree(src / "train", tmp_path / "train")
+    tasks, split_arg = cache_sources(str(tmp_path / "train"), "train")
+    root_tasks, _ = cache_sources(str(tmp_path), "train")
+    assert split_arg is None and len(tasks) == 4
+    assert tasks == root_tasks  # the same files as the root's split folder
+    whole = load_scenes(tmp_path / "train", max_cases=40)
+    seq = [s for t in tasks for f in t for s in load_scenes(f)][:40]
+    assert [s.scene_id for s in whole] == [s.scene_id for s in seq]
+    assert all(s.lanes.num_lanelets > 0 for s in seq)  # each file found its map
+    par = build_cache(str(tmp_path / "train"), tmp_path / "par", feature_config(),
+                      max_scenes=40, progress=False, workers=2)
+    assert par["scenes"] == 40
+    assert FeatureCache(tmp_path / "par").scene_ids == [s.scene_id for s in whole]

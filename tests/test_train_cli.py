@@ -174,6 +174,10 @@ def test_max_scenes_notes_when_it_reads_fewer_files_than_the_split_has(tmp_path,
     for enough in (["--max-scenes", "3"], []):  # both files read: no note
         assert main(base + enough) == 0
         assert "--max-scenes" not in capsys.readouterr().err
+    # the same with --data naming the split folder itself (it said nothing)
+    flat = ["--data", str(root / "train")]
+    assert main(base[:3] + flat + base[5:] + ["--max-scenes", "2"]) == 0
+    assert "they come from 1 of the split's 2 files (other_train.csv)" in capsys.readouterr().err
     # the same from a feature cache of that root: by scenario (the cache's scene ids)
     cache = tmp_path / "cache"
     assert main(["preprocess", "--data", str(root), "--split", "train", "--out", str(cache),
