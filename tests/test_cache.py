@@ -289,3 +289,12 @@ def test_a_split_folder_given_itself_is_one_task_per_file(tmp_path):
                       max_scenes=40, progress=False, workers=2)
     assert par["scenes"] == 40
     assert FeatureCache(tmp_path / "par").scene_ids == [s.scene_id for s in whole]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_preprocess_progress_counts_the_files_read(tmp_path, capsys, workers):
+    """The scene total grows as files are read, so the bar also shows finished files of all."""
+    build_cache(None, tmp_path / "c", feature_config(), max_scenes=30, workers=workers,
+                progress=True)
+    err = capsys.readouterr().err
+    assert "preprocess" in err and "/4 files" in err

@@ -309,13 +309,22 @@ def build_cache(
     tasks, split_arg = cache_sources(data, split)
     # one process per task at most; the parts are merged in task order
     parts: list[dict] = [None] * len(tasks)  # type: ignore[list-item]
+    # the scene total is known file by file (it grows as files are read), so the bar also
+    # counts the finished tasks (files, or groups of 64 Argoverse 2 scenarios) out of all
     bar = tqdm(total=0, desc="preprocess", unit="scene", file=sys.stderr,
                disable=not progress, dynamic_ncols=True)
+    unit = "files" if split_arg is None and len(tasks) > 1 and all(
+        len(t) == 1 for t in tasks) else "tasks"
+    tasks_done = 0
 
     def on_msg(kind: str, n: int) -> None:
+        nonlocal tasks_done
         if kind == "total":
             bar.total = (bar.total or 0) + n
             bar.refresh()
+        elif kind == "task":
+            tasks_done += n
+            bar.set_postfix_str(f"{tasks_done}/{len(tasks)} {unit}")
         else:
             bar.update(n)
 
@@ -329,6 +338,7 @@ def build_cache(
                     break
                 parts[i] = _write_part(i, srcs, split_arg, cfg, str(out), shard_scenes,
                                        remaining, q)
+                on_msg("task", 1)
                 if remaining is not None:
                     remaining -= len(parts[i]["ids"])
         else:
@@ -395,6 +405,7 @@ def _parallel_parts(tasks, split_arg, cfg, out, shard_scenes, workers, on_msg,
                     pass
                 for i in [i for i, f in futs.items() if f.done()]:
                     parts[i] = futs.pop(i).result()
+                    on_msg("task", 1)
                 while front < nxt and parts[front] is not None:
                     front_scenes += len(parts[front]["ids"])
                     front += 1
