@@ -792,3 +792,39 @@ def test_a_root_without_the_split_names_the_folders_it_has(tmp_path):
     (root / "val").rename(root / "train")
     with pytest.raises(DataError, match="without a folder for split 'val'.*it has train beside"):
         load_scenes(root, split="val")
+
+
+def test_case_or_track_files_beside_maps_load_with_their_maps(tmp_path, interaction_tracks,
+                                                            interaction_map):
+    """A folder holding case files (or recorded track files) with ``maps/`` beside them (the
+    docs' "folder of case or track files") was refused as an INTERACTION root without the
+    split's folder, by every command, while each file alone loaded with its map."""
+    import shutil
+
+    from predictors.common.cache import cache_sources
+    from thomas_env.cli import main
+    from thomas_env.data import load_scenes
+
+    root = _v12_root(tmp_path)
+    side = tmp_path / "side"
+    shutil.copytree(root / "maps", side / "maps")
+    shutil.copy(root / "val" / "synthetic_val.csv", side)
+    scenes = load_scenes(side)
+    alone = load_scenes(side / "synthetic_val.csv")
+    assert [s.scene_id for s in scenes] == [s.scene_id for s in alone] and len(scenes) == 2
+    assert all(s.lanes.num_lanelets > 0 for s in scenes)
+    tasks, split = cache_sources(str(side), "val")
+    assert tasks == [[str(side / "synthetic_val.csv")]] and split is None
+    assert main(["inspect", str(side)]) == 0
+    # recorded track files beside their map
+    tracks = tmp_path / "trk"
+    (tracks / "maps").mkdir(parents=True)
+    shutil.copy(interaction_map, tracks / "maps")
+    shutil.copy(interaction_tracks, tracks)
+    got = load_scenes(tracks)
+    assert got and all(s.lanes.num_lanelets > 0 for s in got)
+    assert len(got) == len(load_scenes(tracks / interaction_tracks.name))
+    # a root with maps/ and nothing of its own to read is still the clear error
+    (side / "synthetic_val.csv").unlink()
+    with pytest.raises(DataError, match="without a folder for split 'val'.*no case or track"):
+        load_scenes(side)

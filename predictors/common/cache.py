@@ -214,11 +214,16 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
     An INTERACTION-layout root gives one task per case/track file of its split folder, the
     Argoverse 2 scenarios that :func:`thomas_env.data.av2_scenario_files` finds (those of the
     split's folder of an Argoverse 2 root, never the other splits) one task per 64 scenarios,
-    a flat folder of INTERACTION files without ``maps/`` (e.g. a split folder itself) one task
-    per file it loads; anything else one task. The scenes come out in the order
+    a folder of INTERACTION case or track files (e.g. a split folder itself;
+    :func:`thomas_env.data.flat_folder_files`) one task per file; anything else one task. The scenes come out in the order
     :func:`thomas_env.data.load_scenes` gives them.
     """
-    from thomas_env.data import SPLIT_FOLDERS, av2_scenario_files
+    from thomas_env.data import (
+        SPLIT_FOLDERS,
+        av2_scenario_files,
+        flat_folder_files,
+        nested_track_files,
+    )
     from thomas_env.data._csv import glob_csv
 
     if data in (None, "", "default"):
@@ -241,13 +246,11 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
         if parquets:
             return [[str(q) for q in parquets[i:i + 64]]
                     for i in range(0, len(parquets), 64)], None
-        if not (root / "maps").is_dir():
+        if not ((root / "maps").is_dir() and nested_track_files(root)):
             # a flat folder (a split folder given itself, or files gathered in one folder):
-            # the files that thomas_env.data.load_scenes reads there, in its order (its
-            # recorded track files, else its case files), each a task; a file finds its map
-            # beside it or one or two folders up, as when the folder is read whole
-            files = glob_csv(root, "*vehicle_tracks_*") or [
-                f for f in glob_csv(root) if "pedestrian_tracks" not in f.name]
+            # the files that thomas_env.data.load_scenes reads there, in its order, each a
+            # task; a file finds its map as when the folder is read whole
+            files = flat_folder_files(root)
             if files:
                 return [[str(f)] for f in files], None
     return [[str(root)]], split

@@ -62,8 +62,10 @@ __all__ = [
     "av2_scenario_files",
     "load_av2_spread",
     "default_data_dir",
+    "flat_folder_files",
     "load_dataset",
     "load_scenes",
+    "nested_track_files",
     "read_case_file",
     "read_osm",
     "read_track_files",
@@ -89,6 +91,26 @@ SPLIT_FOLDERS = {
 def _split_dirs(root: Path, split: str) -> list[Path]:
     """The folders of ``root`` that :data:`SPLIT_FOLDERS` names for ``split``, in order."""
     return [root / n for n in SPLIT_FOLDERS.get(split, (split,)) if (root / n).is_dir()]
+
+
+def nested_track_files(root: str | Path) -> list[Path]:
+    """Recorded track files one or two folders below ``root`` (``recorded_trackfiles/
+    <scenario>/vehicle_tracks_NNN.csv`` of a v1.x root, or a folder of
+    ``<scenario>_vehicle_tracks_NNN.csv``), which :func:`load_scenes` reads with ``root``'s
+    ``maps/``; sorted, one level after the other."""
+    root = Path(root)
+    return glob_csv(root, "*/*vehicle_tracks_*") + glob_csv(root, "*/*/*vehicle_tracks_*")
+
+
+def flat_folder_files(folder: str | Path) -> list[Path]:
+    """The files :func:`load_scenes` reads one by one from a folder that has no split folder
+    to read (and, beside a ``maps/``, no recorded track files below it): its recorded vehicle
+    track files, else its case files (``pedestrian_tracks`` twins are read with their
+    vehicle file); sorted, ``[]`` when it has none. Each file finds its map as a single file
+    does (``maps/`` beside it, or up to two folders above)."""
+    folder = Path(folder)
+    return glob_csv(folder, "*vehicle_tracks_*") or [
+        f for f in glob_csv(folder) if "pedestrian_tracks" not in f.name]
 
 
 def _has_scenarios(folder: Path) -> bool:
@@ -478,31 +500,32 @@ class _Loader:
                 self.load_case_file(f, maps_dir)
             return
         if maps_dir is not None:
-            # recorded track files beside maps/: recorded_trackfiles/<scenario>/vehicle_tracks_
-            # NNN.csv (v1.x) or a flat folder of <scenario>_vehicle_tracks_NNN.csv
-            tracks = glob_csv(p, "*/*vehicle_tracks_*") + glob_csv(p, "*/*/*vehicle_tracks_*")
+            # recorded track files below maps/'s folder: recorded_trackfiles/<scenario>/
+            # vehicle_tracks_NNN.csv (v1.x), or a folder of <scenario>_vehicle_tracks_NNN.csv
+            tracks = nested_track_files(p)
             if tracks:
                 for f in self.each(tracks):
                     self.load_track_file(f, maps_dir)
                 return
+        files = flat_folder_files(p)
+        if files:
+            # the folder's own track or case files (their maps/ beside them, if any)
+            for f in self.each(files):
+                if "vehicle_tracks_" in f.name:
+                    self.load_track_file(f)
+                else:
+                    self.load_file(f)
+            return
+        if maps_dir is not None:
             has = sorted(d.name for d in p.iterdir() if d.is_dir() and d.name != "maps"
                          and not d.name.startswith("."))
             raise DataError(
                 f"an INTERACTION root without a folder for split {self.split!r} (looked for "
                 f"{', '.join(SPLIT_FOLDERS.get(self.split, (self.split,)))}; it has "
-                f"{', '.join(has) or 'no other folder'} beside maps/)",
+                f"{', '.join(has) or 'no other folder'} beside maps/, and no case or track "
+                "files of its own)",
                 file=p, field="split",
             )
-        tracks = glob_csv(p, "*vehicle_tracks_*")
-        if tracks:
-            for f in self.each(tracks):
-                self.load_track_file(f)
-            return
-        cases = [f for f in glob_csv(p) if "pedestrian_tracks" not in f.name]
-        if cases:
-            for f in self.each(cases):
-                self.load_file(f)
-            return
         raise DataError(
             "no INTERACTION case or track files, INTERACTION v1.2 root (maps/, train/, val/) "
             "or Argoverse 2 scenarios in this folder", file=p, field="path",
