@@ -222,3 +222,23 @@ def test_trainer_registry():
     with pytest.raises(ConfigError, match="module:function"):
         register_trainer("x-v0", "no_colon")
     del TRAINERS["my-model-v0"]
+
+
+def test_an_out_that_cannot_take_the_checkpoint_fails_before_training(data_root, tmp_path,
+                                                                      capsys, monkeypatch):
+    """--out was first written after an epoch: a folder or a path under a file failed then
+    ("adir.tmp: Is a directory"), with a stray .tmp left behind."""
+    import thomas_env.commands.train as train_mod
+
+    def no_training(*a, **k):
+        raise AssertionError("trained before checking --out")
+
+    monkeypatch.setattr(train_mod, "get_trainer", lambda pid: no_training)
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("x")
+    for out, say in ((tmp_path / "adir", "is a folder; give the checkpoint's file name"),
+                     (tmp_path / "afile" / "m.pt", "afile is a file, not a folder")):
+        assert main(["train", "-p", "scalar-marginal-v0", "--data", str(data_root),
+                     "--epochs", "1", "--quiet", "--no-val", "--out", str(out)]) == 2
+        assert say in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]

@@ -218,6 +218,25 @@ def first_cached_scenes_note(used: list[str], every: list[str], max_scenes: int
             "not from all of its locations or scenario kinds")
 
 
+def check_checkpoint_out(out: Path | None) -> None:
+    """Fail before the first epoch where the checkpoint ``out`` cannot be written: a folder,
+    a parent that is a file, or a folder that cannot be created or written into (the first
+    write came after an epoch's training, and left a stray ``.tmp`` behind)."""
+    if out is None:
+        return
+    from thomas_env.evaluation.report import check_writable
+
+    if out.is_dir():
+        raise ConfigError(f"--out {out}: is a folder; give the checkpoint's file name "
+                          f"(e.g. {out / 'model.pt'})")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"--out {out}: {parent} is a file, not a folder")
+            break
+    check_writable(out.parent, f"--out {out}: cannot write there")
+
+
 def _shared_files(train: tuple[str | None, str], val: tuple[str | None, str]) -> list[str]:
     """The files that the training data and the validation data both read (resolved paths,
     sorted): ``train`` and ``val`` are ``(data, split)`` as ``--data``/``--split`` give them.
@@ -425,6 +444,7 @@ def register(app: typer.Typer) -> None:
                               "continues one: give one of them")
         if init is not None and not init.is_file():
             raise ConfigError(f"--init {init}: no such checkpoint file")
+        check_checkpoint_out(out)
         threads = resolve_threads(threads or None, workers=_local_processes())
         overrides = _model_config(model_config)
         augment = augmentation_of(rotate=augment_rotate, reflect=augment_reflect,
