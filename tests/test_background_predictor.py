@@ -102,3 +102,43 @@ def test_simulate_command(capsys):
     assert [r["background"] for r in rows] == ["log", "predictor"]
     assert main(["simulate", "--background", "predictor"]) == 2
     assert "needs at least one --predictor" in capsys.readouterr().err
+
+
+def test_a_figure_no_case_defines_is_null_in_json_and_na_in_the_table(capsys):
+    """Scenes whose agents do not move: progress (driven / logged distance) is defined for no
+    agent. simulate --json printed NaN (not JSON) with a 'Mean of empty slice' warning."""
+    import dataclasses
+    import warnings
+
+    from thomas_env.evaluation.realism import realism_markdown
+
+    scenes = []
+    for i in range(2):
+        sc = synthetic_scene(num_agents=3, seed=i, late_entry=False)
+        tr = sc.trajectory
+        still = {k: np.repeat(getattr(tr, k)[:, :1], tr.x.shape[1], 1) for k in ("x", "y", "yaw")}
+        zero = {k: np.zeros_like(getattr(tr, k)) for k in ("vx", "vy")}
+        scenes.append(dataclasses.replace(sc, trajectory=dataclasses.replace(tr, **still, **zero)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        row = realism(scenes, "log", progress=False)
+    assert np.isnan(row["progress"]) and row["ADE"] == 0.0
+    assert "| n/a |" in realism_markdown([row])
+
+
+def test_simulate_json_is_strict(capsys, monkeypatch):
+    import thomas_env.evaluation.realism as realism_mod
+
+    real = realism_mod.realism
+
+    def no_progress(*a, **k):
+        return {**real(*a, **k), "progress": float("nan")}
+
+    monkeypatch.setattr(realism_mod, "realism", no_progress)
+    assert main(["simulate", "--background", "log", "--max-cases", "2", "--json"]) == 0
+
+    def refuse(name):
+        raise AssertionError(f"{name} in the JSON")
+
+    rows = json.loads(capsys.readouterr().out, parse_constant=refuse)["rows"]
+    assert rows[0]["progress"] is None

@@ -45,6 +45,10 @@ def register(app: typer.Typer) -> None:
                 rows.append(realism(scenes, bg, pred, replan_every=replan_every,
                                     horizon=horizon))
         if json_out:
-            typer.echo(json.dumps({"rows": rows, "data": where, "split": split}))
+            from thomas_env.commands.strict_json import finite_or_none
+
+            # strict JSON: a figure no case defines (NaN) is null
+            typer.echo(json.dumps(finite_or_none({"rows": rows, "data": where, "split": split}),
+                                  allow_nan=False))
         else:
             typer.echo(realism_markdown(rows, f"{where} [{split}]"))

@@ -124,15 +124,27 @@ def realism(scenes: Sequence, background: str, predictor=None, *, replan_every: 
         "cases": len(per),
         "agents": agents,
         "steps": int(np.mean([p["steps"] for p in per])) if per else 0,
-        "ADE": float(np.nanmean([p["ADE"] for p in per])),
-        "FDE": float(np.nanmean([p["FDE"] for p in per])),
+        "ADE": _mean_defined([p["ADE"] for p in per]),
+        "FDE": _mean_defined([p["FDE"] for p in per]),
         "collision_rate": sum(p["collided"] for p in per) / max(agents, 1),
         "offroad_rate": sum(p["offroad"] for p in per) / max(agents, 1),
-        "progress": float(np.nanmean([p["progress"] for p in per])),
+        "progress": _mean_defined([p["progress"] for p in per]),
     }
     if background == "predictor":
         out["replan_every"] = replan_every
     return out
+
+
+def _mean_defined(values) -> float:
+    """The mean of the finite ``values``; NaN (no warning) when none is (e.g. every case's
+    rollout ended before a step could be compared)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def _cell(value: float, fmt: str) -> str:
+    return "n/a" if not np.isfinite(value) else format(value, fmt)
 
 
 def realism_markdown(rows: list[dict], where: str = "") -> str:
@@ -145,9 +157,9 @@ def realism_markdown(rows: list[dict], where: str = "") -> str:
     for r in rows:
         name = r["background"] + (f" ({r['predictor']}, every {r['replan_every']} steps)"
                                   if r.get("predictor") else "")
-        lines.append(f"| {name} | {r['cases']} | {r['steps']} | {r['ADE']:.2f} | {r['FDE']:.2f} "
-                     f"| {100 * r['collision_rate']:.2f} | {100 * r['offroad_rate']:.2f} | "
-                     f"{r['progress']:.3f} |")
+        lines.append(f"| {name} | {r['cases']} | {r['steps']} | {_cell(r['ADE'], '.2f')} | "
+                     f"{_cell(r['FDE'], '.2f')} | {100 * r['collision_rate']:.2f} | "
+                     f"{100 * r['offroad_rate']:.2f} | {_cell(r['progress'], '.3f')} |")
     return "\n".join(lines) + "\n"
 
 
