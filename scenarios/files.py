@@ -282,14 +282,16 @@ def generate_files(
         for case files, ``cases``, ``agents`` (summed over cases) and ``rows``.
 
     Raises:
-        ConfigError: unknown scenario or split, negative case count, a scenario without map
-            variants or a variant below 0.
+        ConfigError: unknown scenario or split, negative case count or seed, a scenario
+            without map variants or a variant below 0.
     """
     name = scenario_config(scenario, variant).scenario_id
     if split not in SPLITS:
         raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     if cases < 0:
         raise ConfigError(f"cases must be >= 0, got {cases}")
+    if seed < 0:
+        raise ConfigError(f"seed must be >= 0, got {seed}")
     _check_traffic(signals, speed_wander, realistic)
     job = _Job(scenario, int(cases), int(seed), split, bool(compress), name,
                bool(realistic), int(variant), float(signals), float(speed_wander))

@@ -417,3 +417,22 @@ def test_generate_list(capsys):
     assert _cli(["generate", "--list", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)["scenarios"]
     assert [r["id"] for r in rows] == scenarios.list_scenarios()
+
+
+def test_generate_refuses_to_replace_a_case_file_unasked(tmp_path, capsys):
+    """A second generate into the same --out replaced the case file without a word; with
+    --gzip it left X.csv beside X.csv.gz, which no command could then load."""
+    from thomas_env.data import load_scenes
+
+    args = ["generate", "--scenario", "merge-v0", "--cases", "2", "--out", str(tmp_path)]
+    assert _cli(args) == 0
+    first = (tmp_path / "train" / "merge-v0_train.csv").read_bytes()
+    assert _cli(args + ["--seed", "1", "--gzip"]) == 2
+    err = capsys.readouterr().err
+    assert "already holds" in err and "pass --force to replace it" in err
+    assert (tmp_path / "train" / "merge-v0_train.csv").read_bytes() == first
+    assert _cli(args + ["--seed", "1", "--gzip", "--force"]) == 0
+    assert sorted(p.name for p in (tmp_path / "train").iterdir()) == ["merge-v0_train.csv.gz"]
+    assert len(load_scenes(tmp_path, split="train")) == 2
+    assert _cli(args + ["--seed", "-1", "--force"]) == 2
+    assert "--seed must be >= 0, got -1" in capsys.readouterr().err

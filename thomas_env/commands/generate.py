@@ -85,6 +85,9 @@ def register(app: typer.Typer) -> None:
             help="With --realistic: std of every moving driver's desired-speed wander, a "
                  "share of its desired speed (docs/data.md, 'Speed wander'); 0, the default, "
                  "gives the documented realistic data set."),
+        force: bool = typer.Option(
+            False, "--force", help="With --scenario: replace the case file if --out has it "
+                                   "(either .csv or .csv.gz)."),
         list_only: bool = typer.Option(False, "--list", help="List the scenario ids."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -136,7 +139,16 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError("give --scenario NAME (see --list) or --default")
             if out is None:
                 raise ConfigError("give --out DIR for the generated files")
+            if seed < 0:
+                raise ConfigError(f"--seed must be >= 0, got {seed}")
             name = scenarios.scenario_config(scenario, variant).scenario_id
+            there = [p for p in (sf.case_file_path(out, name, split, c) for c in (False, True))
+                     if p.exists()]
+            if there and not force:
+                raise ConfigError(f"--out {out}: already holds {there[0]}; pass --force to "
+                                  "replace it, or choose another folder")
+            for p in there:  # --force: the other compression's twin would be read too
+                p.unlink()
             _stderr(f"generating {cases} {split} cases of {name} (seed {seed}) in {out}")
 
             show = _Progress()
