@@ -107,12 +107,34 @@ def test_closed_loop_gif_and_mp4_without_imageio(tmp_path, capsys, monkeypatch):
     assert im.n_frames == 5 and im.size == (200, 200)
     import sys
 
+    import thomas_env.viz as viz
+
     monkeypatch.setitem(sys.modules, "imageio", None)
     monkeypatch.setitem(sys.modules, "imageio.v2", None)
     capsys.readouterr()
+    drawn = []
+    real = viz.render_frame
+    monkeypatch.setattr(viz, "render_frame", lambda *a, **k: drawn.append(1) or real(*a, **k))
     assert main(["render", "--case", "300", "--max-frames", "2", "--out",
                  str(tmp_path / "ep.mp4"), "--size", "200"]) == 2
-    assert "imageio" in capsys.readouterr().err
+    assert "pip install 'thomas-env[video]'" in capsys.readouterr().err
+    assert not drawn  # refused before drawing the frames it could not write
+    for bad in ("0", "-1"):
+        assert main(["render", "--case", "300", "--max-frames", bad, "--out",
+                     str(tmp_path / "x.gif")]) == 2
+        assert "--max-frames must be >= 1" in capsys.readouterr().err
+
+
+def test_the_video_extra_the_mp4_error_names_exists():
+    """The .mp4 error says pip install 'thomas-env[video]': that extra must install imageio and
+    its ffmpeg plugin (it did not exist, so the advice installed nothing)."""
+    from pathlib import Path
+
+    import tomllib
+
+    meta = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    video = meta["project"]["optional-dependencies"]["video"]
+    assert {d.split(">")[0].split("=")[0] for d in video} == {"imageio", "imageio-ffmpeg"}
 
 
 def test_render_a_history_only_test_case(tmp_path, capsys):

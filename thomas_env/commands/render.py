@@ -76,6 +76,13 @@ def render_case(path: str | None, case: int, predictor: str | None, out: Path, *
         raise ConfigError(f"--size must be in {MIN_SIZE}..{MAX_SIZE} pixels, got {size}")
     if out.exists() and out.is_dir():
         raise ConfigError(f"--out {out} is a folder; give a .png, .gif or .mp4 file name")
+    if max_frames is not None and max_frames < 1:
+        raise ConfigError(f"--max-frames must be >= 1 (or left out for the whole episode), "
+                          f"got {max_frames}")
+    if suffix == ".mp4":
+        from thomas_env.viz.scene import check_video_writer
+
+        check_video_writer()  # before any frame is drawn
     if controlled not in ("none", "all", "ego"):
         raise ConfigError(f"--controlled must be none, all or ego, got {controlled!r}")
     if heatmap is not None and predictor is None:

@@ -397,6 +397,22 @@ def close_viewer(viewer) -> None:
     plt.close(viewer[0])
 
 
+def check_video_writer() -> None:
+    """Fail early where ``.mp4`` cannot be written (before frames are drawn for it).
+
+    Raises:
+        ConfigError: imageio is not installed (the ``video`` extra: imageio and its ffmpeg
+            plugin imageio-ffmpeg).
+    """
+    from thomas_env.errors import ConfigError
+
+    try:
+        import imageio.v2  # noqa: F401
+    except ImportError:
+        raise ConfigError("writing .mp4 needs imageio and imageio-ffmpeg: pip install "
+                          "'thomas-env[video]' (or write a .gif)") from None
+
+
 def save_frames(frames: list[np.ndarray], path, fps: int = 10) -> None:
     """Write frames as ``.png`` (the first frame), an animated ``.gif`` or an ``.mp4`` video
     (all frames; ``.mp4`` needs ``imageio`` with its ffmpeg plugin: ``pip install
@@ -413,11 +429,9 @@ def save_frames(frames: list[np.ndarray], path, fps: int = 10) -> None:
         imgs = [Image.fromarray(f) for f in frames]
         imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
     elif suffix == ".mp4":
-        try:
-            import imageio.v2 as imageio
-        except ImportError:
-            raise ConfigError("writing .mp4 needs imageio and imageio-ffmpeg: pip install "
-                              "'thomas-env[video]' (or write a .gif)") from None
+        check_video_writer()
+        import imageio.v2 as imageio
+
         try:
             with imageio.get_writer(p, fps=fps, codec="libx264", macro_block_size=16) as w:
                 for f in frames:
