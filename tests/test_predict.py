@@ -638,3 +638,25 @@ def test_split_folder_wins_over_av2_scenarios_further_down(val_scenes, tmp_path)
     got = load_scenes(root, split="val")
     assert len(got) == 3 and {s.source.format for s in got} == {"interaction"}
     assert len(load_scenes(root / "real")) == 1  # the scenarios alone still load
+
+
+def test_a_run_that_stops_before_any_scenario_leaves_nothing_to_resume(root, tmp_path,
+                                                                        capsys):
+    """A bad first case file stopped predict, but its work folder (the manifest alone) stayed:
+    the rerun on the fixed file asked for --resume, which then refused (other inputs), so
+    only --force worked."""
+    data = tmp_path / "v12"
+    shutil.copytree(root, data)
+    first = sorted((data / "val").glob("*.csv"))[0]
+    good = first.read_bytes()
+    first.write_bytes(good[: len(good) // 3])  # cut mid-row
+    out = tmp_path / "sub.zip"
+    args = ["predict", "-p", "constant-velocity-v0", "--data", data, "--out", out,
+            "--no-progress"]
+    code, _, err = _run(capsys, *args)
+    assert code == 2 and "expected" in err
+    assert not (tmp_path / "sub.zip.partial").exists()
+    first.write_bytes(good)
+    code, _, err = _run(capsys, *args)
+    assert code == 0, err
+    assert out.is_file()

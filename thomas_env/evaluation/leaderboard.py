@@ -624,8 +624,9 @@ class LeaderboardJob:
 
         Raises:
             PredictorError: the predictor raised or returned a malformed prediction (the
-                finished scenarios stay in the work folder: fix and rerun with ``resume``).
-            DataError: a bad case file (named with its line).
+                finished scenarios stay in the work folder: fix and rerun with ``resume``;
+                where none is finished, the work folder is removed).
+            DataError: a bad case file (named with its line; likewise).
         """
         t0 = time.perf_counter()
         name = name or str(getattr(predictor, "name", type(predictor).__name__))
@@ -648,18 +649,27 @@ class LeaderboardJob:
         from thomas_env.datatypes import LaneGraph
 
         stats: dict[str, ScenarioStats] = dict(self.done)
-        for i, f in enumerate(self.files):
-            if f.scenario in self.done:
-                progress.scenario(f.scenario, i, len(self.files), self.done[f.scenario].cases)
-                progress.advance(self.done[f.scenario].cases)
-                continue
-            lanes = read_osm(f.map) if f.map is not None else LaneGraph.empty()
-            scenes = read_case_file(f.path, lanes=lanes,
-                                    map_file="" if f.map is None else str(f.map))
-            progress.scenario(f.scenario, i, len(self.files), len(scenes))
-            st, modes = self._scenario(predictor, name, f, scenes, modes, progress)
-            stats[f.scenario] = st
-            del scenes, lanes
+        try:
+            for i, f in enumerate(self.files):
+                if f.scenario in self.done:
+                    progress.scenario(f.scenario, i, len(self.files),
+                                      self.done[f.scenario].cases)
+                    progress.advance(self.done[f.scenario].cases)
+                    continue
+                lanes = read_osm(f.map) if f.map is not None else LaneGraph.empty()
+                scenes = read_case_file(f.path, lanes=lanes,
+                                        map_file="" if f.map is None else str(f.map))
+                progress.scenario(f.scenario, i, len(self.files), len(scenes))
+                st, modes = self._scenario(predictor, name, f, scenes, modes, progress)
+                stats[f.scenario] = st
+                del scenes, lanes
+        except BaseException:
+            # a run that stops before any scenario is finished leaves nothing to resume: its
+            # work folder (the manifest alone) would only make the rerun ask for --resume or
+            # --force
+            if not list(self.work.glob("*_sub.json")):
+                shutil.rmtree(self.work, ignore_errors=True)
+            raise
         final = [stats[f.scenario] for f in self.files]
         k = modes or 1
         for st in final:
