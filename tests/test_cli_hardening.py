@@ -375,3 +375,15 @@ def test_ctrl_c_and_typer_exit_keep_their_exit_codes(capsys):
     finally:
         cli.app.registered_commands[:] = [c for c in cli.app.registered_commands
                                           if c.name != "zz-exit-codes"]
+
+
+def test_debug_is_taken_after_the_command_too(capsys):
+    """The internal-error line says "rerun with --debug"; put after the command (where a user
+    appends it) it was "No such option: --debug"."""
+    from thomas_env.errors import ConfigError
+
+    assert main(["list", "--json", "--debug"]) == 0
+    json.loads(capsys.readouterr().out)
+    with pytest.raises(ConfigError, match="nope-v0"):  # --debug: raised, not one line
+        main(["evaluate", "--predictor", "nope-v0", "--debug"])
+    assert main(["evaluate", "--predictor", "nope-v0"]) == 2

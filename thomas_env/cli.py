@@ -3,8 +3,8 @@
 Each command group lives in :mod:`thomas_env.commands` and registers itself on :data:`app`.
 Errors of this package (:class:`~thomas_env.errors.ThomasEnvError`), and file-system errors
 (``OSError``) and ``MemoryError``, are printed as one line on stderr with exit code 2; any other
-exception is a bug and prints one line with exit code 1. ``--debug`` (or ``THOMAS_ENV_DEBUG=1``)
-shows the traceback instead.
+exception is a bug and prints one line with exit code 1. ``--debug`` (anywhere on the command
+line, or ``THOMAS_ENV_DEBUG=1``) shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -71,11 +71,16 @@ _register_all()
 
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit code."""
-    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    args = list(argv if argv is not None else sys.argv[1:])
+    debug = "--debug" in args
+    if debug:
+        # --debug is the root's option, but the internal-error line tells the user to add it,
+        # and they put it at the end: accept it anywhere
+        args = ["--debug"] + [a for a in args if a != "--debug"]
     try:
         # without standalone mode, click hands back the code of typer.Exit(code) and of a
         # Ctrl-C (130, its KeyboardInterrupt turned into Exit) instead of raising them
-        rv = app(args=argv, standalone_mode=False)
+        rv = app(args=args, standalone_mode=False)
         if isinstance(rv, int) and not isinstance(rv, bool) and rv:
             if rv == 130:
                 print("interrupted", file=sys.stderr)
