@@ -387,3 +387,24 @@ def test_debug_is_taken_after_the_command_too(capsys):
     with pytest.raises(ConfigError, match="nope-v0"):  # --debug: raised, not one line
         main(["evaluate", "--predictor", "nope-v0", "--debug"])
     assert main(["evaluate", "--predictor", "nope-v0"]) == 2
+
+
+def test_a_split_that_the_data_cannot_pick_is_not_reported(tmp_path, capsys):
+    """evaluate --data ROOT/val --split train scored the val cases and reported them as train
+    (settings and table); a root's --split still picks its folder."""
+    import shutil
+
+    from thomas_env.data import default_data_dir
+
+    src = default_data_dir()
+    shutil.copytree(src / "val", tmp_path / "val")
+    shutil.copytree(src / "maps", tmp_path / "maps")
+    args = ["evaluate", "-p", "constant-velocity-v0", "--max-cases", "4", "--json",
+            "--no-progress"]
+    assert main(args + ["--data", str(tmp_path / "val"), "--split", "train"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["settings"]["split"] == "val"
+    assert "--split train does not pick from" in err and "its cases are val cases" in err
+    assert main(args + ["--data", str(tmp_path), "--split", "val"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["settings"]["split"] == "val" and "does not pick" not in err

@@ -71,6 +71,27 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
     return scenes, where
 
 
+def scenes_split(data: str | None, split: str, scenes) -> str:
+    """The split to report for ``scenes`` loaded from ``data`` with ``--split split``: ``split``,
+    except where ``data`` is a file or a folder without the split's folder (a split folder
+    itself), which ``--split`` cannot pick from; then the split that all the scenes' files
+    name, with a note on stderr where it differs (evaluating ``root/val --split train``
+    scored val cases and reported them as train)."""
+    from thomas_env.data import SPLIT_FOLDERS
+
+    if data in (None, "", "default"):
+        return split
+    p = Path(data)
+    if p.is_dir() and any((p / n).is_dir() for n in SPLIT_FOLDERS.get(split, (split,))):
+        return split
+    have = sorted({s.source.split for s in scenes} - {""})
+    if len(have) == 1 and have[0] != split:
+        _err(f"note: --split {split} does not pick from {data} (a file, or a folder of one "
+             f"split's files): its cases are {have[0]} cases, and are reported as such")
+        return have[0]
+    return split
+
+
 def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
     """Predictor ids, with those named in ``checkpoints`` (``PATH`` for a single id, or
     ``ID=PATH``) replaced by instances loading that checkpoint and named ``ID[file name]``.
@@ -434,6 +455,7 @@ def register(app: typer.Typer) -> None:
                      for x in (p, *(ShuffledModes(p, seed=s, label_seed=shuffle_repeats > 1)
                                     for s in seeds))]
         scenes, where = load_eval_scenes(data, split, max_cases, progress)
+        split = scenes_split(data, split, scenes)
         extra = None
         after = None
         run = replace(run, settings={"data": where, "split": split})

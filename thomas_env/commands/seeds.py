@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bars."),
     ) -> None:
         """Training runs of each model scored together: mean [95 % t interval] over seeds."""
-        from thomas_env.commands.evaluate import check_out_dir, load_eval_scenes
+        from thomas_env.commands.evaluate import check_out_dir, load_eval_scenes, scenes_split
         from thomas_env.evaluation import EvaluationConfig, RunOptions
         from thomas_env.evaluation.seeds import parse_group, run_seed_table, seed_markdown
         from thomas_env.metrics import MetricConfig
@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
             datasets["bundled val"] = scenes
         for d in data:
             scenes, where = load_eval_scenes(d, split, max_cases, progress)
-            datasets[f"{where} ({split})"] = scenes
+            datasets[f"{where} ({scenes_split(d, split, scenes)})"] = scenes
         config = EvaluationConfig(metric=MetricConfig(k=k))
         run = RunOptions(workers=workers, threads=threads, progress=progress)
         table = run_seed_table(parsed, datasets, real=real, diffs=pairs, config=config, run=run,

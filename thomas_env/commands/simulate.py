@@ -13,7 +13,7 @@ import json
 
 import typer
 
-from thomas_env.commands.evaluate import DATA_HELP, load_eval_scenes
+from thomas_env.commands.evaluate import DATA_HELP, load_eval_scenes, scenes_split
 
 
 def register(app: typer.Typer) -> None:
@@ -39,6 +39,7 @@ def register(app: typer.Typer) -> None:
         if "predictor" in background and not predictor:
             raise ConfigError("--background predictor needs at least one --predictor ID")
         scenes, where = load_eval_scenes(data, split, max_cases)
+        split = scenes_split(data, split, scenes)
         rows = []
         for bg in background:
             for pred in (predictor if bg == "predictor" else [None]):
