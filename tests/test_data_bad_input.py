@@ -45,7 +45,10 @@ def assert_names(err: DataError, path, row, field):
     assert err.row == row
     assert err.field == field
     msg = str(err)
-    assert str(path) in msg and f"row {row}" in msg and f"field {field}" in msg
+    # a CSV line is "row N"; an OSM element ("way 12") or an XML line ("line 4") names itself
+    where = f"row {row}" if isinstance(row, int) else f", {row}, "
+    assert str(path) in msg and where in msg and f"field {field}" in msg
+    assert "row line" not in msg and "row way" not in msg
 
 
 def test_good_file_loads(tmp_path):

@@ -12,7 +12,10 @@ class ThomasEnvError(Exception):
 
 
 def _where(**parts: object) -> str:
-    return ", ".join(f"{k} {v}" for k, v in parts.items() if v is not None)
+    # a row given as text already names itself ("line 441", "way 12", "lane_segment 7"):
+    # printed bare, not as "row line 441"
+    return ", ".join(str(v) if k == "row" and isinstance(v, str) else f"{k} {v}"
+                     for k, v in parts.items() if v is not None)
 
 
 class DataError(ThomasEnvError, ValueError):
