@@ -828,3 +828,17 @@ def test_case_or_track_files_beside_maps_load_with_their_maps(tmp_path, interact
     (side / "synthetic_val.csv").unlink()
     with pytest.raises(DataError, match="without a folder for split 'val'.*no case or track"):
         load_scenes(side)
+
+
+def test_upper_case_suffixes_are_read_in_a_folder_as_by_name(tmp_path):
+    """X_val.CSV (a download from a Windows tool) loaded by name but not in its folder."""
+    from thomas_env.data import load_scenes
+
+    root = _v12_root(tmp_path)
+    f = root / "val" / "synthetic_val.csv"
+    f.rename(f.with_name("synthetic_val.CSV"))
+    assert len(load_scenes(root)) == 2
+    up = root / "val" / "synthetic_val.CSV"
+    (root / "val" / "synthetic_val.csv.GZ").write_bytes(gzip.compress(up.read_bytes()))
+    up.unlink()
+    assert len(load_scenes(root)) == 2

@@ -100,16 +100,16 @@ def _hidden(path: Path, folder: Path) -> bool:
 
 
 def glob_csv(folder: Path, pattern: str = "*") -> list[Path]:
-    """Sorted ``pattern.csv`` and ``pattern.csv.gz`` files of ``folder`` (glob ``pattern``),
-    without hidden files (:func:`_hidden`).
+    """Sorted ``pattern.csv`` and ``pattern.csv.gz`` files of ``folder`` (glob ``pattern``; the
+    suffix in any letter case), without hidden files (:func:`_hidden`).
 
     Raises:
         DataError: a file given twice, as ``X.csv`` and ``X.csv.gz`` in one folder (both would
             be read: every case twice).
     """
     folder = Path(folder)
-    found = sorted(f for f in {*folder.glob(pattern + ".csv"), *folder.glob(pattern + ".csv.gz")}
-                   if not _hidden(f, folder))
+    # the suffix in any case (X.CSV, X.csv.GZ), as a single file given by name is read
+    found = sorted(f for f in folder.glob(pattern) if is_csv(f) and not _hidden(f, folder))
     seen: dict[tuple[Path, str], Path] = {}
     for f in found:
         key = (f.parent, csv_stem(f))
@@ -707,7 +707,10 @@ def read_string_table(
             return _read(types)
 
     def _read(types: dict):
-        return arrow_csv(path, header, types, invalid_row_handler=on_invalid)
+        # pyarrow infers the compression from a lower-case ".gz" only: X.csv.GZ is opened as gzip
+        # here (a new stream per read)
+        src = pa.input_stream(str(path), compression="gzip") if is_gzip(path) else path
+        return arrow_csv(src, header, types, invalid_row_handler=on_invalid)
 
     table = None
     if numeric:
