@@ -660,3 +660,26 @@ def test_a_run_that_stops_before_any_scenario_leaves_nothing_to_resume(root, tmp
     code, _, err = _run(capsys, *args)
     assert code == 0, err
     assert out.is_file()
+
+
+def test_a_submission_without_rows_says_so(tmp_path, capsys):
+    """Case files without a track to predict gave a 0-row submission without a word (score
+    then refuses it: nothing to score)."""
+    import gzip
+
+    src = default_data_dir() / "val" / "merge-v0_val.csv.gz"
+    with gzip.open(src, "rt", newline="") as f:
+        # frames 1..20 and no track_to_predict column: no vehicle is logged at frame 40
+        rows = [r for r in csv.DictReader(f) if int(r["frame_id"]) <= 20][:400]
+    cols = [c for c in rows[0] if c not in ("track_to_predict", "interesting_agent")]
+    data = tmp_path / "merge-v0_val.csv"
+    with open(data, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    code, out, err = _run(capsys, "predict", "-p", "constant-velocity-v0", "--data", data,
+                          "--out", tmp_path / "s.zip", "--json", "--no-progress")
+    assert code == 0, err
+    s = json.loads(out)
+    assert s["rows"] == 0 and any("the submission has no rows" in n for n in s["notes"])
+    assert "note: the submission has no rows" in err

@@ -356,3 +356,30 @@ def test_val_file_without_masks_and_estimated_headings(tmp_path):
     assert res.overall["EgoCollisionRate"] != res.overall["EgoCollisionRate"]  # NaN: no ego
     assert any("headings estimated" in n for n in res.notes)
     assert json.loads(json.dumps(res.to_dict()))["overall"]["EgoCollisionRate"] is None
+
+
+def test_one_ground_truth_file_and_nothing_to_score(tmp_path, gt):
+    """--ground-truth takes one case file, as predict --data does (it wanted a folder, and said
+    so for a missing path too); ground truth without a scored agent is an error, as in
+    evaluate (score printed all-null metrics for 0 cases and exit 0)."""
+    sub = write_sub(tmp_path / "sub", sub_rows())
+    rc, out, err = cli("score", "--submission", str(sub), "--ground-truth",
+                       str(gt / f"{SCENARIO}_gt.csv"), "--json")
+    assert rc == 0, err
+    assert json.loads(out)["overall"]["cases"] == NUM_CASES
+    rc, _, err = cli("score", "--submission", str(sub), "--ground-truth", str(tmp_path / "nope"))
+    assert rc == 2 and "no such file or folder" in err
+    # the same ground truth with no track to predict
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    with open(gt / f"{SCENARIO}_gt.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["track_to_predict"] = "0"
+    with open(flat / f"{SCENARIO}_gt.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=GT_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    rc, out, err = cli("score", "--submission", str(sub), "--ground-truth", str(flat),
+                       "--allow-missing", "--json")
+    assert rc == 2 and "nothing to score" in err and out == ""

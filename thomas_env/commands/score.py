@@ -49,7 +49,7 @@ def register(app: typer.Typer) -> None:
         track (the ego's future was given; ground truth without interesting_agent marks the
         ego as evaluate --conditional does).
         """
-        from thomas_env.errors import SubmissionError
+        from thomas_env.errors import ConfigError, SubmissionError
         from thomas_env.evaluation.submission import format_score, score_submission
         from thomas_env.metrics import MetricConfig
 
@@ -68,6 +68,11 @@ def register(app: typer.Typer) -> None:
             max_unzipped_bytes=max(1, int(max_unzipped_mb * 2**20)),
             conditional=conditional,
         )
+        if not result.overall.get("cases"):
+            raise ConfigError(
+                f"nothing to score: no case of the ground truth {ground_truth} has a scored "
+                "agent (a track to predict) logged at frames 11..40, so every metric would "
+                "be undefined (evaluate refuses such data alike)")
         if json_out:
             for n in result.notes:
                 print(f"note: {n}", file=sys.stderr)

@@ -693,6 +693,10 @@ class LeaderboardJob:
 
     def _remarks(self, s: PredictSummary) -> list[str]:
         out = []
+        if s.rows == 0:
+            out.append(f"the submission has no rows: none of the {s.cases} case(s) has a track "
+                       "to predict (its track_to_predict column, or in a file without one, a "
+                       "vehicle logged at frames 10 and 40), so score has nothing to score")
         if s.modes < MAX_MODES:
             cols = "x1,y1,psi_rad1" if s.modes == 1 else f"modes 1..{s.modes}"
             out.append(f"the predictor gives {s.modes} mode(s): the files hold {cols} "

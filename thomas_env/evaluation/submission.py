@@ -80,7 +80,7 @@ from pathlib import Path
 
 import numpy as np
 
-from thomas_env.data._csv import csv_stem, glob_csv
+from thomas_env.data._csv import csv_stem, glob_csv, is_csv
 from thomas_env.data._csv_text import (
     CsvLines,
     TextTable,
@@ -690,8 +690,17 @@ def gt_scenario(path: Path) -> str:
 
 def find_ground_truth(gt_dir: str | Path) -> dict[str, Path]:
     """scenario -> ground-truth case file (``*.csv`` or ``*.csv.gz``, recursively) in ``gt_dir``
-    (``_obs`` and ``_sub`` files are not ground truth)."""
+    (``_obs`` and ``_sub`` files are not ground truth), or of ``gt_dir`` itself where it is one
+    case file."""
     gt_dir = Path(gt_dir)
+    if not gt_dir.exists():
+        raise SubmissionError("no such file or folder", file=gt_dir)
+    if gt_dir.is_file():
+        # one case file, as predict --data takes one
+        if not is_csv(gt_dir) or csv_stem(gt_dir).endswith(("_obs", "_sub")):
+            raise SubmissionError("ground truth must be a case file (*.csv, *.csv.gz; not an "
+                                  "_obs or _sub file) or a folder of them", file=gt_dir)
+        return {gt_scenario(gt_dir): gt_dir}
     if not gt_dir.is_dir():
         raise SubmissionError("ground truth must be a directory of case files", file=gt_dir)
     if (gt_dir / "maps").is_dir() and (gt_dir / "val").is_dir():
