@@ -683,3 +683,20 @@ def test_a_submission_without_rows_says_so(tmp_path, capsys):
     s = json.loads(out)
     assert s["rows"] == 0 and any("the submission has no rows" in n for n in s["notes"])
     assert "note: the submission has no rows" in err
+
+
+def test_case_files_beside_maps_and_one_files_split(root, tmp_path, capsys):
+    """predict --data on a folder of case files with maps/ beside them said "no folder for
+    split 'val'"; on one case file --json gave the file name as the split."""
+    side = tmp_path / "side"
+    shutil.copytree(root / "maps", side / "maps")
+    f = sorted((root / "val").glob("*.csv"))[0]
+    shutil.copy(f, side)
+    code, out, err = _run(capsys, "predict", "-p", "constant-velocity-v0", "--data", side,
+                          "--out", tmp_path / "a.zip", "--json", "--no-progress")
+    assert code == 0, err
+    assert "no map" not in err and json.loads(out)["rows"] > 0
+    code, out, err = _run(capsys, "predict", "-p", "constant-velocity-v0", "--data", side / f.name,
+                          "--out", tmp_path / "b.zip", "--json", "--no-progress")
+    assert code == 0, err
+    assert json.loads(out)["split"] == "val"

@@ -274,8 +274,9 @@ def resolve_split(data: str | Path | None, split: str) -> tuple[Path, Path | Non
     for n in names:
         if (root / n).is_dir():
             return root / n, root
-    if not (root / "maps").is_dir() and _case_files(glob_csv(root)):
-        return root, None  # a folder of case files
+    if _case_files(glob_csv(root)):
+        # a folder of case files (a maps/ beside them, if any, is found as for one file)
+        return root, None
     have = sorted(p.name for p in root.iterdir() if p.is_dir())
     raise DataError(
         f"no folder for split {split!r} (looked for {', '.join(n + '/' for n in names)}; "
@@ -680,7 +681,7 @@ class LeaderboardJob:
             files=[f"{f.scenario}{SUB_SUFFIX}" for f in self.files],
             scenarios=len(self.files), cases=sum(s.cases for s in final),
             rows=sum(s.rows for s in final), modes=k, decimals=self.decimals, predictor=name,
-            split=self.folder.name, conditional=self.conditional,
+            split=self._split_name(), conditional=self.conditional,
             seconds=round(time.perf_counter() - t0, 3), resumed_scenarios=len(self.done),
             cases_without_ego=sum(s.cases_without_ego for s in final),
             padded_cases=sum(s.padded_cases for s in final),
@@ -690,6 +691,15 @@ class LeaderboardJob:
         )
         summary.notes += self._remarks(summary)
         return summary
+
+    def _split_name(self) -> str:
+        """The split folder's name; for one case file, the split its name gives
+        (``X_val.csv``: ``val``), else ``--split``."""
+        if self.folder.is_dir():
+            return self.folder.name
+        from thomas_env.data.interaction_layout import case_file_scenario
+
+        return case_file_scenario(self.folder)[1] or self.split
 
     def _remarks(self, s: PredictSummary) -> list[str]:
         out = []
