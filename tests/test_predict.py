@@ -700,3 +700,18 @@ def test_case_files_beside_maps_and_one_files_split(root, tmp_path, capsys):
                           "--out", tmp_path / "b.zip", "--json", "--no-progress")
     assert code == 0, err
     assert json.loads(out)["split"] == "val"
+
+
+def test_track_files_and_av2_scenarios_are_named_as_such(tmp_path, capsys, interaction_tracks,
+                                                         av2_scenario_dir):
+    """predict on a track file warned about a wrong map, then failed on a missing case_id
+    column; on Argoverse 2 scenarios it said "no folder for split 'val'"."""
+    trk = tmp_path / "trk"
+    trk.mkdir()
+    shutil.copy(interaction_tracks, trk)
+    for data, say in ((trk, "recorded track files, not case files"),
+                      (trk / interaction_tracks.name, "a recorded track file, not a case file"),
+                      (av2_scenario_dir, "Argoverse 2 scenarios")):
+        code, _, err = _run(capsys, "predict", "-p", "constant-velocity-v0", "--data", data,
+                            "--out", tmp_path / "s.zip")
+        assert code == 2 and say in err and "warning" not in err
