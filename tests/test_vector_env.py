@@ -189,3 +189,31 @@ def test_sb3_ppo_trains_on_the_vector_env(scenes):
     obs = venv.reset()
     act, _ = model.predict(obs, deterministic=True)
     assert act.shape == (4, 2)
+
+
+@pytest.mark.parametrize("layout", ["single", "slots"])
+def test_an_unseeded_reset_spreads_the_envs_over_the_scenes(scenes, layout):
+    """stable-baselines3 without seed= resets unseeded: every env started at scene 0, so the
+    N envs stepped the same scenes in lockstep."""
+    v = vector_env(4, scenes=scenes, predictor=None, max_steps=3, layout=layout)
+    v.reset()
+    n = len(scenes)
+    assert [e.par_env.scene_index for e in v.envs] == [i * n // 4 for i in range(4)]
+    v.close()
+
+
+def test_shuffle_without_a_seed_draws_an_order():
+    """shuffle=True was ignored until a seeded reset: the scenes came in file order."""
+    sc = [synthetic_scene(num_agents=2, seed=i) for i in range(40)]
+    e = thomas_env.parallel_env(scenes=sc, predictor=None, shuffle=True, max_steps=1)
+    got = []
+    for _ in range(40):
+        e.reset()
+        got.append(e.scene_index)
+    assert sorted(got) == list(range(40)) and got != list(range(40))  # one pass, permuted
+    plain = thomas_env.parallel_env(scenes=sc, predictor=None, max_steps=1)
+    firsts = []
+    for _ in range(3):
+        plain.reset()
+        firsts.append(plain.scene_index)
+    assert firsts == [0, 1, 2]  # without shuffle: in order, as before

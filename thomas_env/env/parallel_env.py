@@ -234,6 +234,7 @@ class ThomasParallelEnv(ParallelEnv):
         self._rng = np.random.default_rng()
         self._order = np.arange(len(self.scenes))
         self._cursor = 0
+        self._cycle_started = False  # the scene order is drawn on the first reset
         self._state: core.State | None = None
         self._prediction: JointPrediction | None = None
         self._metrics: dict = {}
@@ -335,15 +336,18 @@ class ThomasParallelEnv(ParallelEnv):
     # (_predict_and_score, or _predict_and_score(pred) with a batched one) -> end.
 
     def _begin_reset(self, seed, options, cursor: int = 0) -> None:
-        """``cursor``: where a seeded reset starts in the scene cycle (a vector env starts its
-        N envs at different places)."""
+        """``cursor``: where a seeded reset, or the first reset, starts in the scene cycle (a
+        vector env starts its N envs at different places). An unseeded first reset draws the
+        ``shuffle`` permutation from fresh entropy (it used to leave the scenes in order)."""
         seed = check_seed(seed)
         idx = self._check_options(options)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
+        if seed is not None or not self._cycle_started:
+            if seed is not None:
+                self._rng = np.random.default_rng(seed)
             n = len(self.scenes)
             self._order = self._rng.permutation(n) if self.config.shuffle else np.arange(n)
             self._cursor = cursor
+            self._cycle_started = True
         if idx is None:
             idx = int(self._order[self._cursor % len(self._order)])
             self._cursor += 1
