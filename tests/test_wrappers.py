@@ -234,3 +234,24 @@ def test_rllib_ppo_trains_on_the_readme_recipe(capsys):
     steps = [float(line.split()[1]) for line in out if line[:2] in ("0 ", "1 ")]
     assert steps == [512.0, 1024.0]  # two iterations of the configured batch were trained
     assert ns["result"]["training_iteration"] == 2
+
+
+def test_slots_refuse_a_controlled_agent_that_enters_later():
+    """With controlled='all' (or a list, or 'ego') a track entering mid-episode was live but in
+    no slot: the step failed with "no action for a live agent" (every AV2 scenario)."""
+    from thomas_env.env.wrappers import slot_parallel_env
+    from thomas_env.errors import ConfigError
+    from thomas_env.testing.synthetic import synthetic_scene
+
+    sc = [synthetic_scene(num_agents=6, seed=0)]  # agent 6 enters later
+    with pytest.raises(ConfigError, match="agent 6 of scene synthetic/0 enters after the start"):
+        slot_parallel_env(scenes=sc, controlled="all")
+    with pytest.raises(ConfigError, match="enters after the start"):
+        slot_parallel_env(scenes=sc, controlled=["1", "6"])
+    # the default binds the agents present at reset, and one that never enters in the episode
+    # is no obstacle
+    for kw in ({}, {"controlled": "all", "max_steps": 3}):
+        env = slot_parallel_env(scenes=sc, **kw)
+        env.reset(seed=0)
+        while env.agents:
+            env.step({s: np.zeros(2, np.float32) for s in env.agents})

@@ -171,6 +171,7 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
                 or num_slots < 1:
             raise ConfigError(f"num_slots={num_slots!r}; expected an integer >= 1 (or None)")
         self.num_slots = int(num_slots)
+        self._refuse_late_controlled()
         self.possible_agents = [f"slot_{i}" for i in range(self.num_slots)]
         self.agents: list[str] = []
         self.flatten = flatten
@@ -181,6 +182,41 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
         self.slot_agent: dict[str, str | None] = {}
         # slot -> its agent's episode was terminated (True) or truncated (False); None: live
         self._ended: dict[str, bool | None] = {}
+
+    def _refuse_late_controlled(self) -> None:
+        """Slots are bound at reset, so a controlled agent that enters later would get no
+        action (the step failed with "no action for a live agent"): refuse such a
+        ``controlled`` up front, naming the first scene and agent.
+
+        Raises:
+            ConfigError: a scene with a controlled agent absent at the start step and present
+                before the episode's end.
+        """
+        cfg = self.par_env.config
+        if cfg.controlled in ("initial", "none"):
+            return
+        from thomas_env.env.core import _controlled_mask
+
+        for scene in self.par_env.scenes:
+            tr = scene.trajectory
+            start = scene.current_step if cfg.start_step is None else int(cfg.start_step)
+            t_all = tr.valid.shape[1]
+            if not 0 <= start < t_all - 1:
+                continue  # the env's reset names that
+            end = t_all - 1 if cfg.max_steps is None else min(t_all - 1, start + cfg.max_steps)
+            pres = tr.valid[:, start]
+            try:
+                m = _controlled_mask(scene, cfg, pres)
+            except EnvError:
+                continue  # the env's reset names that
+            late = m & ~pres & tr.valid[:, start + 1: end + 1].any(1)
+            if late.any():
+                agent = scene.agents.ids[int(np.flatnonzero(late)[0])]
+                raise ConfigError(
+                    f"controlled={cfg.controlled!r}: agent {agent} of scene {scene.scene_id} "
+                    "enters after the start step, and the slots are bound at reset, so no "
+                    "slot could act for it; use controlled='initial' (agents that enter later "
+                    "are background), or the parallel env, whose agents may enter")
 
     def _initial(self, scene) -> list[str]:
         cfg = self.par_env.config
