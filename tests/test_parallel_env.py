@@ -433,3 +433,19 @@ def test_expert_actions_through_the_env_stay_within_01m_of_the_log(kind):
             err = np.hypot(st.x[pres, t] - tr.x[pres, t], st.y[pres, t] - tr.y[pres, t])
             assert err.max(initial=0.0) < 0.1, (env.scene.scene_id, t)
         assert st.t == st.end  # nobody crashed or left the road: the episode ran to the end
+
+
+def test_state_and_the_shared_scenes_cannot_be_written_into():
+    """env.state() handed out the simulation's own arrays, and env.scene the process-wide
+    bundled scenes: writing into them moved the next step's agents, or the scenes of every
+    env built later in the process."""
+    env = thomas_env.parallel_env(predictor=None, max_steps=5)
+    env.reset(seed=0)
+    t = env.sim_state.t
+    with pytest.raises(ValueError, match="read-only"):
+        env.state().trajectory.x[0, t] += 1000
+    with pytest.raises(ValueError, match="read-only"):
+        env.scene.trajectory.x[:] += 1000
+    with pytest.raises(ValueError, match="read-only"):
+        env.scene.tracks_to_predict[:] = False
+    env.step(env.expert_actions())  # the episode goes on

@@ -235,13 +235,23 @@ class State:
         return np.stack([self.x[:, self.t], self.y[:, self.t]], -1)
 
     def trajectory(self) -> Trajectory:
-        """The simulated trajectory (A, T); steps after ``t`` invalid."""
-        return Trajectory(x=self.x, y=self.y, yaw=self.yaw, vx=self.vx, vy=self.vy,
-                          valid=self.valid, timestamps_ms=self.scene.trajectory.timestamps_ms)
+        """The simulated trajectory (A, T); steps after ``t`` invalid. Read-only views of the
+        state's arrays (no copy): writing into them raises instead of changing the
+        simulation."""
+        return Trajectory(x=_view(self.x), y=_view(self.y), yaw=_view(self.yaw),
+                          vx=_view(self.vx), vy=_view(self.vy), valid=_view(self.valid),
+                          timestamps_ms=_view(self.scene.trajectory.timestamps_ms))
 
     def to_scene(self) -> Scene:
         """The global scene as simulated so far (the log's agents, lanes and provenance)."""
         return dataclasses.replace(self.scene, trajectory=self.trajectory())
+
+
+def _view(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a``."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
 
 
 def _controlled_mask(scene: Scene, config: EnvConfig, present: np.ndarray) -> np.ndarray:

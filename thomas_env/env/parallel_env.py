@@ -129,7 +129,19 @@ def check_seed(seed: object) -> int | None:
 def _bundled_scenes(root: str, split: str) -> tuple[Scene, ...]:
     from thomas_env.data import select_scenes
 
-    return tuple(select_scenes(root, split=split))
+    # shared by every env of the process: read-only, so that writing into env.scene's arrays
+    # raises instead of changing the scenes of every other env
+    return tuple(_readonly_scene(s) for s in select_scenes(root, split=split))
+
+
+def _readonly_scene(scene: Scene) -> Scene:
+    """``scene`` with read-only views of its trajectory's and agents' arrays and masks."""
+    from thomas_env.datatypes.prediction import _readonly, _readonly_array
+
+    return dataclasses.replace(scene, trajectory=_readonly(scene.trajectory),
+                               agents=_readonly(scene.agents),
+                               tracks_to_predict=_readonly_array(scene.tracks_to_predict),
+                               interesting_agent=_readonly_array(scene.interesting_agent))
 
 
 def default_scenes(split: str = "val") -> tuple[Scene, ...]:
