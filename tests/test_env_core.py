@@ -275,3 +275,23 @@ def test_online_score_at_the_current_step_equals_the_offline_metrics(scenes):
         for k, mv in offline.items():
             want = float(mv.value[0]) if mv.valid[0] else None
             assert online[k] == want, k
+
+
+def test_no_jerk_on_an_entering_agents_first_action():
+    """An agent that enters mid-episode starts with no acceleration: its first action's
+    acceleration counted as jerk (only the episode's first step was spared)."""
+    import thomas_env
+    from thomas_env.testing.synthetic import synthetic_scene
+
+    env = thomas_env.parallel_env(scenes=[synthetic_scene(num_agents=6, seed=0)],
+                                  predictor=None,
+                                  reward={"w_jerk": 1.0, "w_progress": 0.0, "w_comfort": 0.0})
+    env.reset(seed=0)
+    assert "6" not in env.agents  # it enters later
+    got = []
+    while env.agents and len(got) < 2:
+        acted = "6" in env.agents
+        _, r, *_ = env.step(env.expert_actions())
+        if acted:
+            got.append(r["6"])
+    assert got[0] == 0.0  # its first action

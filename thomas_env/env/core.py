@@ -411,7 +411,10 @@ def step(state: State, actions: np.ndarray) -> State:
                                 now)
     term, trunc, finished = _episode_ends(state, collided, offroad, now, leave)
     jerk = np.where(acted, (accel - state.accel) / dt, 0.0)
-    jerk = np.where(state.episode_steps == 0, 0.0, jerk)
+    # no jerk on an agent's first acting step: the episode's first, or the first after it
+    # entered (its previous acceleration is no action's)
+    entered_now = ~state.valid[:, state.t - 1] if state.t > 0 else np.ones(a, bool)
+    jerk = np.where((state.episode_steps == 0) | entered_now, 0.0, jerk)
     return dataclasses.replace(
         state,
         t=t1,
