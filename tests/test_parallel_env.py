@@ -449,3 +449,35 @@ def test_state_and_the_shared_scenes_cannot_be_written_into():
     with pytest.raises(ValueError, match="read-only"):
         env.scene.tracks_to_predict[:] = False
     env.step(env.expert_actions())  # the episode goes on
+
+
+def test_a_probability_just_above_one_stays_in_the_observation_space():
+    """Validation accepts probabilities that sum to 1 within 1e-4: a lone mode of 1.00005 went
+    into the observation as is, outside its Box(0, 1)."""
+    from thomas_env.datatypes import JointPrediction
+
+    def stay(snapshot):
+        xy = snapshot.current_xy
+        traj = np.repeat(xy[None, :, None], snapshot.future_steps, axis=2)
+        return JointPrediction(trajectories=traj, probabilities=np.array([1.00005]))
+
+    env = thomas_env.parallel_env(scenes=synthetic(1, num_agents=4),
+                                  predictor=thomas_env.predictor_from_function(stay))
+    obs, _ = env.reset(seed=0)
+    space = env.observation_space(env.agents[0])
+    for o in obs.values():
+        assert o["prediction_probabilities"][0] == 1.0 and space.contains(o)
+
+
+def test_an_agent_appearing_on_the_last_step_is_not_a_possible_agent():
+    """It never acts and is never reported, yet possible_agents listed it."""
+    from thomas_env.testing.synthetic import synthetic_scene
+
+    sc = [synthetic_scene(num_agents=6, seed=0)]  # agent 6 first appears on step 6
+    for max_steps, listed in ((6, False), (7, True)):
+        env = thomas_env.parallel_env(scenes=sc, predictor=None, max_steps=max_steps)
+        env.reset(seed=0)
+        reported = set(env.agents)
+        while env.agents:
+            reported |= set(env.step(env.expert_actions())[0])
+        assert ("6" in env.possible_agents) == listed == ("6" in reported)

@@ -297,7 +297,8 @@ def build_observations(state, rows: np.ndarray, prediction: JointPrediction | No
         _rotate_into(sel, gx, gy, c[e4], s[e4], ws("p1", shape), ws("p2", shape))
         preds[~fv[:, None, :].repeat(lm, 1)] = 0.0
         pmask[:, :kl] = fv[:, None, :]
-        probs[:, :kl] = pr[top][None]
+        # validation allows a sum of 1 +- 1e-4: a lone mode of 1.00005 stays in the Box(0, 1)
+        probs[:, :kl] = np.minimum(pr[top], 1.0)[None]
     out["predictions"] = preds
     out["predictions_mask"] = pmask
     out["prediction_probabilities"] = probs

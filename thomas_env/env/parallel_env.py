@@ -318,7 +318,9 @@ class ThomasParallelEnv(ParallelEnv):
         start = min(max(start, 0), scene.num_steps - 1)
         end = scene.num_steps - 1 if cfg.max_steps is None else min(
             scene.num_steps - 1, start + cfg.max_steps)
-        appear = scene.trajectory.valid[:, start: end + 1].any(1)
+        # an agent that first appears on the episode's last step never acts and is never
+        # reported (see _end_step): not a possible agent either
+        appear = scene.trajectory.valid[:, start: max(end, start + 1)].any(1)
         try:
             ctrl = core._controlled_mask(scene, cfg, scene.trajectory.valid[:, start])
         except EnvError:
