@@ -242,3 +242,34 @@ def test_an_out_that_cannot_take_the_checkpoint_fails_before_training(data_root,
                      "--epochs", "1", "--quiet", "--no-val", "--out", str(out)]) == 2
         assert say in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]
+
+
+def test_resume_keeps_the_runs_epochs_and_says_when_there_is_nothing_to_train(
+        data_root, tmp_path, capsys):
+    """--resume without --epochs ran the trainer's default (16) on another learning-rate
+    schedule, without a word; a finished run resumed trained nothing, wrote no --out and
+    said nothing."""
+    base = ["train", "-p", "scalar-marginal-v0", "--data", str(data_root), "--threads", "1",
+            "--quiet", "--no-val"]
+    assert main(base + ["--epochs", "3", "--out", str(tmp_path / "run{epoch}.pt")]) == 0
+    capsys.readouterr()
+    full = torch.load(tmp_path / "run3.pt", weights_only=True)
+    # the run killed after epoch 1, resumed as it was
+    assert main(base + ["--resume", str(tmp_path / "run1.pt"), "--out",
+                        str(tmp_path / "r.pt")]) == 0
+    assert "note:" not in capsys.readouterr().err
+    got = torch.load(tmp_path / "r.pt", weights_only=True)
+    assert got["meta"]["epochs"] == 3
+    for k, v in full["state_dict"].items():
+        assert torch.equal(v, got["state_dict"][k]), k
+    # a longer run whose schedule differs over the epochs done is noted
+    assert main(base + ["--resume", str(tmp_path / "run2.pt"), "--epochs", "8", "--out",
+                        str(tmp_path / "long.pt")]) == 0
+    assert "8 epochs, whose learning-rate schedule differs over the 2 epoch(s) done; the " \
+           "run so far had 3" in capsys.readouterr().err
+    # a finished run: nothing to train, --out written as it is
+    assert main(base + ["--resume", str(tmp_path / "run3.pt"), "--out",
+                        str(tmp_path / "done.pt")]) == 0
+    assert "has trained 3 epoch(s), and this run asks for 3: nothing to train" in \
+        capsys.readouterr().err
+    assert (tmp_path / "done.pt").read_bytes() == (tmp_path / "run3.pt").read_bytes()

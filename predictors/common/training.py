@@ -40,6 +40,7 @@ import dataclasses
 import datetime
 import math
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -145,7 +146,7 @@ def augmentation_from_dict(d: dict, source: str = "augment") -> Augmentation:
 def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
                     train_scenes: int) -> list[str]:
     """What a resumed run changes against the checkpoint's run (``meta``): the seed, the
-    batch, the split of each step's batch over processes x accumulation (``parts``; the same
+    batch, the number of epochs, the split of each step's batch over processes x accumulation (``parts``; the same
     product gives the same run) and the number of training scenes, each as ``"X, the run so
     far had Y"``. Figures the checkpoint does not record are not compared."""
     tc = meta.get("train_config") or {}
@@ -153,6 +154,14 @@ def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
     for key in ("seed", "batch_size"):
         if key in tc and tc[key] != getattr(config, key):
             out.append(f"{key} {getattr(config, key)}, the run so far had {tc[key]}")
+    if isinstance(tc.get("epochs"), int) and tc["epochs"] != config.epochs:
+        # the learning-rate milestones are fractions of the epochs: a longer (or shorter) run
+        # is the uninterrupted one only where the epochs done had the rates it gives them
+        old = dataclasses.replace(config, epochs=tc["epochs"])
+        done = range(len(history))
+        if [old.lr_at(e) for e in done] != [config.lr_at(e) for e in done]:
+            out.append(f"{config.epochs} epochs, whose learning-rate schedule differs over the "
+                       f"{len(history)} epoch(s) done; the run so far had {tc['epochs']}")
     before = None
     if "world_size" in meta:
         before = int(meta["world_size"]) * int(meta.get("accumulate", 1))
@@ -835,6 +844,15 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
                 "uninterrupted run")
     ckpt_path = ""
     batches = None
+    if resume is not None and start >= config.epochs:
+        log(f"note: {resume} has trained {start} epoch(s), and this run asks for "
+            f"{config.epochs}: nothing to train" + (
+                f"; its weights go to {out} as they are" if out is not None else ""))
+        if out is not None and dist_.main:
+            path = str(out).format(epoch=start) if "{epoch" in str(out) else out
+            if Path(path).resolve() != Path(resume).resolve():
+                shutil.copyfile(resume, path)
+            ckpt_path = str(path)
     for epoch in range(start, config.epochs):
         t0 = time.perf_counter()
         rng = np.random.default_rng([config.seed, epoch])

@@ -218,6 +218,19 @@ def first_cached_scenes_note(used: list[str], every: list[str], max_scenes: int
             "not from all of its locations or scenario kinds")
 
 
+def checkpoint_train_config(path: Path) -> dict:
+    """The ``meta.train_config`` a training checkpoint records (``{}`` where it records none or
+    cannot be read: the trainer's own checks then name the problem)."""
+    import torch
+
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 -- reported by the trainer's read_checkpoint
+        return {}
+    tc = (ck.get("meta") or {}).get("train_config") if isinstance(ck, dict) else None
+    return tc if isinstance(tc, dict) else {}
+
+
 def check_checkpoint_out(out: Path | None) -> None:
     """Fail before the first epoch where the checkpoint ``out`` cannot be written: a folder,
     a parent that is a file, or a folder that cannot be created or written into (the first
@@ -437,6 +450,13 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(f"--epochs must be >= 1, got {epochs}")
         if accumulate < 1:
             raise ConfigError(f"--accumulate must be >= 1, got {accumulate}")
+        if batch_size is not None and batch_size < 1:
+            raise ConfigError(f"--batch-size must be >= 1, got {batch_size}")
+        if seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {seed}")
+        if max_val_scenes is not None and max_val_scenes < 1:
+            raise ConfigError(f"--max-val-scenes must be >= 1 (or --no-val), got "
+                              f"{max_val_scenes}")
         if workers < 0:
             raise ConfigError(f"--workers must be >= 0, got {workers}")
         if resume is not None and init is not None:
@@ -445,6 +465,14 @@ def register(app: typer.Typer) -> None:
         if init is not None and not init.is_file():
             raise ConfigError(f"--init {init}: no such checkpoint file")
         check_checkpoint_out(out)
+        if resume is not None:
+            # --resume continues the run: its epochs and batch unless given (the trainer's
+            # defaults ran a 3-epoch run on to 16, on another learning-rate schedule)
+            tc = checkpoint_train_config(resume)
+            if epochs is None and isinstance(tc.get("epochs"), int):
+                epochs = tc["epochs"]
+            if batch_size is None and isinstance(tc.get("batch_size"), int):
+                batch_size = tc["batch_size"]
         threads = resolve_threads(threads or None, workers=_local_processes())
         overrides = _model_config(model_config)
         augment = augmentation_of(rotate=augment_rotate, reflect=augment_reflect,
