@@ -408,3 +408,20 @@ def test_a_split_that_the_data_cannot_pick_is_not_reported(tmp_path, capsys):
     assert main(args + ["--data", str(tmp_path), "--split", "val"]) == 0
     out, err = capsys.readouterr()
     assert json.loads(out)["settings"]["split"] == "val" and "does not pick" not in err
+
+
+def test_evaluate_refuses_a_second_checkpoint_for_one_id_and_a_negative_shuffle_seed(
+        tmp_path, capsys):
+    """Two -c for one id kept the last one without a word; --shuffle-seed -1 was blamed on the
+    predictor ("raised ValueError")."""
+    from predictors.ilvm.predictor import DEFAULT_CHECKPOINT
+
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    a.write_bytes(Path(DEFAULT_CHECKPOINT).read_bytes())
+    b.write_bytes(a.read_bytes())
+    assert main(["evaluate", "-p", "ilvm-v0", "-c", f"ilvm-v0={a}", "-c", f"ilvm-v0={b}",
+                 "--max-cases", "2"]) == 2
+    assert "ilvm-v0 has a checkpoint already" in capsys.readouterr().err
+    assert main(["evaluate", "-p", "constant-velocity-v0", "--shuffle-modes", "--shuffle-seed",
+                 "-1", "--max-cases", "2"]) == 2
+    assert "--shuffle-seed must be >= 0, got -1" in capsys.readouterr().err

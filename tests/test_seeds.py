@@ -187,3 +187,13 @@ def test_seeds_command_json_and_out(tmp_path, capsys):
     assert main(["seeds", "nope-v0"]) == 2
     assert main(["seeds", "constant-velocity-v0", "--no-bundled", "--no-real"]) == 2
     assert "nothing to score" in capsys.readouterr().err
+
+
+def test_checkpoints_for_a_predictor_without_weights_are_a_clear_error(tmp_path):
+    """seeds "constant-velocity-v0=runs/*.pt" was an internal error (TypeError: unexpected
+    keyword argument 'checkpoint'); evaluate said it has no weights to load."""
+    from thomas_env.evaluation.seeds import _runs
+
+    a = _ckpt(tmp_path, "a-s0.pt", 0)
+    with pytest.raises(ConfigError, match="constant-velocity-v0 has no weights to load"):
+        _runs(parse_group(f"constant-velocity-v0={a}"), threads=1)

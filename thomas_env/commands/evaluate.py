@@ -119,6 +119,10 @@ def with_checkpoints(ids: list[str], checkpoints: list[str]) -> list:
             raise ConfigError(f"--checkpoint {c!r}: {path!r} is a folder, not a checkpoint file")
         if not Path(path).is_file():
             raise ConfigError(f"--checkpoint {c!r}: no such file {path!r}")
+        if pid in by_id:  # the later one replaced the earlier without a word
+            raise ConfigError(f"--checkpoint {c!r}: {pid} has a checkpoint already "
+                              f"({by_id[pid]!r}); one per id: compare runs with thomas-env "
+                              "seeds, or register the second under its own id")
         by_id[pid] = path
     out: list = []
     for pid in ids:
@@ -433,6 +437,8 @@ def register(app: typer.Typer) -> None:
         dev, prec = resolve_device_option(device, precision, "evaluate")
         if shuffle_repeats < 1:
             raise ConfigError(f"--shuffle-repeats must be >= 1, got {shuffle_repeats}")
+        if shuffle_seed < 0:
+            raise ConfigError(f"--shuffle-seed must be >= 0, got {shuffle_seed}")
         config = EvaluationConfig(
             metric=MetricConfig(k=k, collision=collision, miss=miss, miss_speed=miss_speed),
             future_steps=future_steps, history_steps=history_steps, batch_size=batch_size,

@@ -206,7 +206,14 @@ def _runs(group: SeedGroup, threads: int | None) -> list[tuple[int | None, str |
             p = make_predictor(group.predictor, **kwargs)
         except TypeError:
             kwargs.pop("threads", None)
-            p = make_predictor(group.predictor, **kwargs)
+            try:
+                p = make_predictor(group.predictor, **kwargs)
+            except TypeError as e:  # the constructor (or its config) has no checkpoint=
+                if "checkpoint" not in str(e):
+                    raise
+                raise ConfigError(f"group {group.name!r}: {group.predictor} has no weights to "
+                                  f"load (it takes no checkpoint=), but {path} was given; "
+                                  "give checkpoints to a learned predictor") from None
         _rename(p, f"{group.name}/s{seed}")
         out.append((seed, path, p))
     return out
