@@ -298,3 +298,30 @@ def test_preprocess_progress_counts_the_files_read(tmp_path, capsys, workers):
                 progress=True)
     err = capsys.readouterr().err
     assert "preprocess" in err and "/4 files" in err
+
+
+@pytest.mark.parametrize("workers", ["0", "1"])
+def test_a_damaged_index_or_record_is_a_data_error_in_training(cache32, tmp_path, capsys,
+                                                                workers):
+    """A truncated index.npz or a zero-filled shard record was 'internal error (BadZipFile)',
+    and with DataLoader workers a DataError came with the worker's 20-line traceback."""
+    import shutil
+
+    c = tmp_path / "c"
+    shutil.copytree(cache32, c)
+    args = ["train", "-p", "thomas-v0", "--cache", str(c), "--epochs", "1", "--no-val",
+            "--quiet", "--threads", "1", "--workers", workers]
+    idx = c / "index.npz"
+    good = idx.read_bytes()
+    idx.write_bytes(good[:100])
+    code, _, err = _run(capsys, *args)
+    assert code == 2 and "cannot read the cache index" in err and "internal error" not in err
+    idx.write_bytes(good)
+    m = json.loads((c / "manifest.json").read_text())
+    shard = c / m["shards"][0]
+    raw = bytearray(shard.read_bytes())
+    raw[600:3600] = bytes(3000)  # inside the first records
+    shard.write_bytes(bytes(raw))
+    code, _, err = _run(capsys, *args)
+    assert code == 2 and "corrupt cache record" in err and "internal error" not in err
+    assert len(err.strip().splitlines()) <= 3 and "Traceback" not in err

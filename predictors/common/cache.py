@@ -50,6 +50,7 @@ import os
 import sys
 import tarfile
 import time
+import zipfile
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -570,8 +571,9 @@ class FeatureCache:
                 self._index = {k: z[k] for k in z.files}
         except FileNotFoundError:
             raise DataError(f"the cache has no {INDEX}", file=p / INDEX) from None
-        except (OSError, ValueError, EOFError) as e:
-            raise DataError(f"cannot read the cache index ({e})", file=p / INDEX) from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+            raise DataError(f"cannot read the cache index ({type(e).__name__}: {e}); rebuild "
+                            "it with thomas-env preprocess --force", file=p / INDEX) from None
         n = len(self._index.get("scene_id", ()))
         if n != manifest["scenes"]:
             raise DataError(f"the index holds {n} scenes, the manifest {manifest['scenes']}",
@@ -638,19 +640,30 @@ class FeatureCache:
         if not 0 <= i < self._n:
             raise IndexError(i)
         z = self._index
-        data = self._read(self.manifest["shards"][int(z["shard"][i])], int(z["offset"][i]),
-                          int(z["size"][i]))
+        shard = self.manifest["shards"][int(z["shard"][i])]
+        data = self._read(shard, int(z["offset"][i]), int(z["size"][i]))
         key = (int(z["lanes"][i]), int(z["lane_offset"][i]))
         lanes = self._lanes.get(key)
         if lanes is None:
-            lanes = _decode_lanes(self._read(self.manifest["lane_files"][key[0]], key[1],
-                                             int(z["lane_size"][i])))
+            lane_file = self.manifest["lane_files"][key[0]]
+            raw = self._read(lane_file, key[1], int(z["lane_size"][i]))
+            lanes = self._decoded(_decode_lanes, lane_file, key[1], raw)
             self._lanes[key] = lanes
             while len(self._lanes) > LANE_RECORDS:
                 self._lanes.popitem(last=False)
         else:
             self._lanes.move_to_end(key)
-        return _decode_scene(data, lanes)
+        return self._decoded(_decode_scene, shard, int(z["offset"][i]), data, lanes)
+
+    def _decoded(self, decode, name: str, offset: int, *args):
+        """``decode(*args)`` of the record at ``offset`` of file ``name``; a corrupt record (a
+        damaged file: bad zip data or CRC) is a DataError naming the file, not a bug."""
+        try:
+            return decode(*args)
+        except (zipfile.BadZipFile, ValueError, KeyError, EOFError, OSError) as e:
+            raise DataError(f"corrupt cache record at byte {offset} ({type(e).__name__}: {e}); "
+                            "rebuild the cache with thomas-env preprocess --force",
+                            file=self.path / name) from None
 
     # -- files ----------------------------------------------------------------------------
 

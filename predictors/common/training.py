@@ -886,7 +886,10 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
             for k in range(k_acc):
                 if steps is None:
                     tw = time.perf_counter()
-                    batch = next(batches)
+                    try:
+                        batch = next(batches)
+                    except ThomasEnvError as e:  # raised in a DataLoader worker
+                        raise _unwrapped(e) from None
                     waited += time.perf_counter() - tw
                 else:
                     batch = micro[k]
@@ -953,6 +956,21 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
     model.eval()
     return TrainResult(epochs=len(history), history=history, checkpoint=ckpt_path,
                        seconds=time.perf_counter() - t_start)
+
+
+def _unwrapped(e: Exception) -> Exception:
+    """An error of this package raised in a DataLoader worker, as its own one line: torch
+    re-raises it with the worker's whole traceback as the message ("Caught DataError in
+    DataLoader worker process 0. Original Traceback ...")."""
+    text = str(e)
+    if "DataLoader worker process" not in text:
+        return e
+    last = text.strip().splitlines()[-1]
+    head = f"{type(e).__module__}.{type(e).__name__}: "
+    try:
+        return type(e)(last[len(head):] if last.startswith(head) else last)
+    except TypeError:  # an error type with other arguments: as torch raised it
+        return e
 
 
 def _candidates_of(scenes: Sequence[Scene], sample: TrainingSample):
