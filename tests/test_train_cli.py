@@ -273,3 +273,13 @@ def test_resume_keeps_the_runs_epochs_and_says_when_there_is_nothing_to_train(
     assert "has trained 3 epoch(s), and this run asks for 3: nothing to train" in \
         capsys.readouterr().err
     assert (tmp_path / "done.pt").read_bytes() == (tmp_path / "run3.pt").read_bytes()
+
+
+def test_training_an_id_that_shares_its_model_says_so(data_root, tmp_path, capsys):
+    """train -p thomas-marginal-v0 trains (and validates) thomas-v0's model, and its JSON and
+    checkpoint say thomas-v0, without a word."""
+    assert main(["train", "-p", "thomas-marginal-v0", "--data", str(data_root), "--epochs",
+                 "1", "--threads", "1", "--quiet", "--no-val", "--max-scenes", "2",
+                 "--out", str(tmp_path / "m.pt")]) == 0
+    assert "note: thomas-marginal-v0 is trained as thomas-v0 (one model serves both)" in \
+        capsys.readouterr().err

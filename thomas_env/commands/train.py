@@ -596,6 +596,12 @@ def register(app: typer.Typer) -> None:
                               "predictors.common.training.fit: --device/--precision/"
                               "--accumulate/--workers/--init/--cache/--augment-* do not reach "
                               "it")
+        trained_as = summary.get("predictor")
+        if isinstance(trained_as, str) and trained_as != predictor:
+            # e.g. thomas-marginal-v0: one model serves it and thomas-v0
+            note(f"note: {predictor} is trained as {trained_as} (one model serves both): the "
+                 f"checkpoint loads as either, and its per-epoch validation figures are "
+                 f"{trained_as}'s")
         summary = {**summary, "device": str(dev), "precision": prec,
                    "world_size": _env_int("WORLD_SIZE", 1),
                    "accumulate": accumulate,
