@@ -131,6 +131,10 @@ def test_resume_notes_what_changes_the_run(data_root, tmp_path, capsys):
     assert "batch_size 3, the run so far had 2" in err
     assert "1 part(s) per step (processes x --accumulate), the run so far had 2" in err
     assert "2 training scenes, the run so far had 3" in err
+    # another split: noted (only the number of scenes was compared)
+    assert main(base + ["--epochs", "2", "--out", str(tmp_path / "val.pt"), "--resume",
+                        str(out), "--accumulate", "2", "--split", "val"]) == 0
+    assert "note: resumed with split val, the run so far had train" in capsys.readouterr().err
 
 @pytest.mark.parametrize("local_world, expected", [(None, 8), ("2", 4), ("16", 1)])
 def test_default_threads_split_the_cores_between_a_nodes_processes(

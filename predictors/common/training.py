@@ -144,9 +144,9 @@ def augmentation_from_dict(d: dict, source: str = "augment") -> Augmentation:
 
 
 def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
-                    train_scenes: int) -> list[str]:
+                    train_scenes: int, new_meta: dict | None = None) -> list[str]:
     """What a resumed run changes against the checkpoint's run (``meta``): the seed, the
-    batch, the number of epochs, the split of each step's batch over processes x accumulation (``parts``; the same
+    batch, the number of epochs, the training data and split (against ``new_meta``), the split of each step's batch over processes x accumulation (``parts``; the same
     product gives the same run) and the number of training scenes, each as ``"X, the run so
     far had Y"``. Figures the checkpoint does not record are not compared."""
     tc = meta.get("train_config") or {}
@@ -173,6 +173,13 @@ def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
     if "train_scenes" in meta and int(meta["train_scenes"]) != train_scenes:
         out.append(f"{train_scenes} training scenes, the run so far had "
                    f"{meta['train_scenes']}")
+    for key in ("data", "split"):  # as the command line records them
+        was, now = meta.get(key), (new_meta or {}).get(key)
+        if key == "data" and was is not None and now is not None and was != now and \
+                Path(str(was)).resolve() == Path(str(now)).resolve():
+            continue  # the same folder written another way
+        if was is not None and now is not None and was != now:
+            out.append(f"{key} {now}, the run so far had {was}")
     return out
 
 
@@ -839,7 +846,7 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
     if rt.init is not None:
         run_meta["init"] = str(rt.init)
     if start:
-        for what in _resume_changes(resumed_meta, history, config, parts, len(scenes)):
+        for what in _resume_changes(resumed_meta, history, config, parts, len(scenes), meta):
             log(f"note: resumed with {what}: the continuation differs from an "
                 "uninterrupted run")
     ckpt_path = ""
