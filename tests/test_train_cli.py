@@ -287,3 +287,15 @@ def test_training_an_id_that_shares_its_model_says_so(data_root, tmp_path, capsy
                  "--out", str(tmp_path / "m.pt")]) == 0
     assert "note: thomas-marginal-v0 is trained as thomas-v0 (one model serves both)" in \
         capsys.readouterr().err
+
+
+def test_a_val_split_asked_for_by_name_must_exist_and_be_held_out(data_root, capsys):
+    """--val-split vall (a typo) trained without validation after a note; --val-split train
+    (the training split) said the data had "no separate 'train' split (recorded track
+    files ...)"."""
+    base = ["train", "-p", "scalar-marginal-v0", "--data", str(data_root), "--epochs", "1",
+            "--threads", "1", "--quiet"]
+    assert main(base + ["--val-split", "vall"]) == 2
+    assert "vall" in capsys.readouterr().err
+    assert main(base + ["--val-split", "train"]) == 2
+    assert "--val-split train is the training split" in capsys.readouterr().err

@@ -517,10 +517,14 @@ def register(app: typer.Typer) -> None:
         val = []
         if not no_val:
             explicit = val_data is not None
+            if not explicit and val_split == trained_on[1]:
+                raise ConfigError(f"--val-split {val_split} is the training split: its "
+                                  "figures would not be held out; give another split, "
+                                  "--val-data, or --no-val")
             try:
                 val = _load(val_data if explicit else data_for_val, val_split, None)
             except DataError as e:
-                if explicit:
+                if explicit or val_split != "val":  # a split asked for by name: a typo
                     raise
                 note(f"note: no validation data ({e}); training without validation")
             shared = _shared_files(trained_on, (val_data if explicit else data_for_val,
