@@ -299,3 +299,11 @@ def test_a_val_split_asked_for_by_name_must_exist_and_be_held_out(data_root, cap
     assert "vall" in capsys.readouterr().err
     assert main(base + ["--val-split", "train"]) == 2
     assert "--val-split train is the training split" in capsys.readouterr().err
+
+
+def test_workers_for_a_trainer_that_builds_its_own_batches_are_refused(data_root, capsys):
+    """thomas-conditional-v0 trains through fit without feature samples: --workers was
+    silently ignored."""
+    assert main(["train", "-p", "thomas-conditional-v0", "--data", str(data_root), "--epochs",
+                 "1", "--threads", "1", "--quiet", "--no-val", "--workers", "1"]) == 2
+    assert "builds its batches itself, without DataLoader workers" in capsys.readouterr().err

@@ -821,6 +821,11 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
                                       seed=config.seed, world=dist_.world, rank=dist_.rank,
                                       accumulate=k_acc, sample=sample, candidates=cands)
     loader = None
+    if sample is None and rt.workers:
+        # the trainer builds its own batches in this process: the workers would be ignored
+        raise ConfigError(f"--workers {rt.workers}: the trainer of "
+                          f"{(meta or {}).get('predictor') or arch} builds its batches itself, "
+                          "without DataLoader workers; leave --workers out")
     if sample is not None:
         loader = torch.utils.data.DataLoader(
             _Samples(scenes, sample), batch_sampler=sampler, collate_fn=collate,
