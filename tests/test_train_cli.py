@@ -307,3 +307,26 @@ def test_workers_for_a_trainer_that_builds_its_own_batches_are_refused(data_root
     assert main(["train", "-p", "thomas-conditional-v0", "--data", str(data_root), "--epochs",
                  "1", "--threads", "1", "--quiet", "--no-val", "--workers", "1"]) == 2
     assert "builds its batches itself, without DataLoader workers" in capsys.readouterr().err
+
+
+def test_the_learned_sampler_trains_on_the_backbone_given(data_root, tmp_path, capsys):
+    """heatmap-learned-* always copied the shipped thomas-v0 backbone (trained on the bundled
+    scenes): a Table 2 comparison on one's own data was not possible from the command line."""
+    th = tmp_path / "thomas.pt"
+    common = ["--data", str(data_root), "--epochs", "1", "--threads", "1", "--quiet",
+              "--no-val", "--max-scenes", "2"]
+    assert main(["train", "-p", "thomas-v0", *common, "--out", str(th)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "hl.pt"
+    assert main(["train", "-p", "heatmap-learned-joint-v0", *common, "--out", str(out)]) == 0
+    assert "pass --backbone CKPT" in capsys.readouterr().err
+    assert main(["train", "-p", "heatmap-learned-joint-v0", *common, "--backbone", str(th),
+                 "--out", str(out)]) == 0
+    mine = torch.load(th, weights_only=True)["state_dict"]
+    got = torch.load(out, weights_only=True)
+    assert got["meta"]["thomas_checkpoint"] == str(th)
+    frozen = {k[len("thomas."):]: v for k, v in got["state_dict"].items()
+              if k.startswith("thomas.")}
+    assert frozen and all(torch.equal(v, mine[k]) for k, v in frozen.items())
+    assert main(["train", "-p", "scalar-joint-v0", *common, "--backbone", str(th)]) == 2
+    assert "trains no frozen THOMAS backbone" in capsys.readouterr().err

@@ -282,6 +282,16 @@ def _takes(fn, name: str) -> bool:
     return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
 
 
+def _takes_exactly(fn, name: str) -> bool:
+    """Whether ``fn`` has a parameter called ``name`` (not only ``**kwargs``)."""
+    import inspect
+
+    try:
+        return name in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+
+
 def _env_int(name: str, default: int) -> int:
     """The integer that torchrun set in environment variable ``name`` (``default`` when it is
     unset, empty or not an integer)."""
@@ -416,6 +426,10 @@ def register(app: typer.Typer) -> None:
         init: Path = typer.Option(
             None, "--init", help="Start from this checkpoint's weights (shipped or trained) "
             "with a fresh optimizer and schedule (fine-tuning)."),
+        backbone: Path = typer.Option(
+            None, "--backbone", help="heatmap-learned-*: the THOMAS checkpoint whose frozen "
+            "backbone the learned sampler is trained on (default: the shipped thomas-v0, "
+            "trained on the bundled scenes); give your own THOMAS run for your data."),
         model_config: str = typer.Option(
             None, "--model-config", help="Model config changes as a JSON object or file, "
             "e.g. '{\"encoder\": {\"hidden\": 64}}'."),
@@ -544,8 +558,8 @@ def register(app: typer.Typer) -> None:
         note(f"training {predictor} on {len(scenes)} scenes ({where}); validation on {n_val}")
         opts = [("--predictor", predictor), ("--data", data), ("--cache", cache),
                 ("--split", split), ("--epochs", epochs), ("--out", out),
-                ("--resume", resume), ("--init", init), ("--seed", seed),
-                ("--val-data", val_data),
+                ("--resume", resume), ("--init", init), ("--backbone", backbone),
+                ("--seed", seed), ("--val-data", val_data),
                 ("--val-split", val_split if val_split != "val" else None),
                 ("--max-val-scenes", max_val_scenes), ("--batch-size", batch_size),
                 ("--threads", threads), ("--max-scenes", max_scenes),
@@ -577,6 +591,18 @@ def register(app: typer.Typer) -> None:
         if init is not None and _takes(fn, "init"):
             # the trainer then also adopts the checkpoint's model config (not only its weights)
             kwargs["init"] = str(init)
+        frozen = _takes_exactly(fn, "thomas_checkpoint")
+        if backbone is not None:
+            if not frozen:
+                raise ConfigError(f"--backbone: the trainer of {predictor} trains no frozen "
+                                  "THOMAS backbone (heatmap-learned-* do)")
+            if not backbone.is_file():
+                raise ConfigError(f"--backbone {backbone}: no such checkpoint file")
+            kwargs["thomas_checkpoint"] = str(backbone)
+        elif frozen and data_for_val not in (None, "", "default", "bundled"):
+            note(f"note: {predictor} learns its sampler on the frozen backbone of the shipped "
+                 "thomas-v0, trained on the bundled generated scenes; pass --backbone CKPT "
+                 "with a THOMAS run on your data")
         kwargs = {k: v for k, v in kwargs.items()
                   if not (k in ("epochs", "batch_size") and v is None)}
         from predictors.common import training as tr
