@@ -217,3 +217,18 @@ def test_shuffle_without_a_seed_draws_an_order():
         plain.reset()
         firsts.append(plain.scene_index)
     assert firsts == [0, 1, 2]  # without shuffle: in order, as before
+
+
+def test_pickled_copies_of_a_shuffled_env_draw_their_own_orders():
+    """SuperSuit's concat_vec_envs copies the env with cloudpickle: the copies shared the
+    generator made at construction, drew the same order and stepped the same scenes."""
+    import pickle
+
+    sc = [synthetic_scene(num_agents=2, seed=i) for i in range(20)]
+    env = thomas_env.parallel_env(scenes=sc, predictor=None, shuffle=True, max_steps=1)
+    copies = [pickle.loads(pickle.dumps(env)) for _ in range(4)]
+    firsts = []
+    for c in copies:
+        c.reset()
+        firsts.append([c.scene_index] + [(c.reset(), c.scene_index)[1] for _ in range(4)])
+    assert len({tuple(f) for f in firsts}) > 1

@@ -356,8 +356,9 @@ class ThomasParallelEnv(ParallelEnv):
         seed = check_seed(seed)
         idx = self._check_options(options)
         if seed is not None or not self._cycle_started:
-            if seed is not None:
-                self._rng = np.random.default_rng(seed)
+            # unseeded: fresh entropy here, not the generator made in __init__, which copies
+            # of the env (SuperSuit's concat_vec_envs pickles it) would all share
+            self._rng = np.random.default_rng(seed)
             n = len(self.scenes)
             self._order = self._rng.permutation(n) if self.config.shuffle else np.arange(n)
             self._cursor = cursor
