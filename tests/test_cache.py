@@ -325,3 +325,39 @@ def test_a_damaged_index_or_record_is_a_data_error_in_training(cache32, tmp_path
     code, _, err = _run(capsys, *args)
     assert code == 2 and "corrupt cache record" in err and "internal error" not in err
     assert len(err.strip().splitlines()) <= 3 and "Traceback" not in err
+
+
+def test_an_empty_split_folder_is_not_read_as_a_flat_folder(tmp_path):
+    """A root with an empty val/ and case files of its own: load_scenes refuses it, and the
+    cache tasks took the root's own (train) files as val."""
+    import shutil
+
+    from predictors.common.cache import cache_sources
+    from thomas_env.data import default_data_dir
+
+    (tmp_path / "val").mkdir()
+    shutil.copy(default_data_dir() / "train" / "highway-v0_train.csv.gz", tmp_path)
+    with pytest.raises(DataError):
+        load_scenes(tmp_path, split="val")
+    assert cache_sources(str(tmp_path), "val") == ([[str(tmp_path)]], "val")
+
+
+def test_a_file_without_scenes_is_skipped_as_in_a_whole_folder_load(tmp_path):
+    """Per-file tasks loaded each file with load_scenes, which refuses a file that yields no
+    scene (header-only): preprocess failed where train --data on the folder worked."""
+    import gzip
+    import shutil
+
+    from thomas_env.data import default_data_dir
+
+    src = default_data_dir()
+    shutil.copytree(src / "maps", tmp_path / "maps")
+    (tmp_path / "val").mkdir()
+    shutil.copy(src / "val" / "merge-v0_val.csv.gz", tmp_path / "val")
+    header = gzip.open(src / "val" / "highway-v0_val.csv.gz", "rt").readline()
+    (tmp_path / "val" / "highway-v0_val.csv").write_text(header)
+    whole = load_scenes(tmp_path, split="val")
+    got = build_cache(str(tmp_path), tmp_path / "c", feature_config(), split="val",
+                      progress=False, workers=1)
+    assert got["scenes"] == len(whole) > 0
+    assert FeatureCache(tmp_path / "c").scene_ids == [s.scene_id for s in whole]

@@ -142,12 +142,18 @@ class _TarWriter:
 
 
 def _load_part(sources: Sequence[str], split: str | None, report=None) -> list:
-    from thomas_env.data import load_scenes
+    # load_dataset, not load_scenes: a task's file that yields no scene (a header-only file,
+    # tracks shorter than the window) is skipped, as in a load of the whole folder; a cache of
+    # no scene at all is refused by _merge
+    from thomas_env.data import load_dataset
 
     scenes = []
     for src in sources:
-        kw = {"report": report} if split is None else {"split": split, "report": report}
-        scenes.extend(load_scenes(src, **kw))
+        kw = {} if split is None else {"split": split}
+        got, rep = load_dataset(src, **kw)
+        if report is not None:
+            report.merge(rep)
+        scenes.extend(got)
     return scenes
 
 
@@ -247,8 +253,10 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
         if parquets:
             return [[str(q) for q in parquets[i:i + 64]]
                     for i in range(0, len(parquets), 64)], None
-        if not ((root / "maps").is_dir() and nested_track_files(root)):
-            # a flat folder (a split folder given itself, or files gathered in one folder):
+        has_split = any((root / n).is_dir() for n in SPLIT_FOLDERS.get(split, (split,)))
+        if not has_split and not ((root / "maps").is_dir() and nested_track_files(root)):
+            # a flat folder (a split folder given itself, or files gathered in one folder; an
+            # empty split folder is load_scenes' error, below):
             # the files that thomas_env.data.load_scenes reads there, in its order, each a
             # task; a file finds its map as when the folder is read whole
             files = flat_folder_files(root)
