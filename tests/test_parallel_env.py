@@ -448,7 +448,16 @@ def test_state_and_the_shared_scenes_cannot_be_written_into():
         env.scene.trajectory.x[:] += 1000
     with pytest.raises(ValueError, match="read-only"):
         env.scene.tracks_to_predict[:] = False
+    with pytest.raises(ValueError, match="read-only"):
+        env.scene.lanes.centerlines[0] += 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        env.scene.lanes.left_bounds[0][0] += 1.0
     env.step(env.expert_actions())  # the episode goes on
+    # the scenes of one map still share one lane graph (and its cached polygons)
+    from thomas_env.env.parallel_env import default_scenes
+
+    scenes = default_scenes("val")
+    assert len({id(s.lanes) for s in scenes}) == len({s.source.scenario for s in scenes})
 
 
 def test_a_probability_just_above_one_stays_in_the_observation_space():

@@ -111,6 +111,7 @@ def test_closed_loop_gif_and_mp4_without_imageio(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setitem(sys.modules, "imageio", None)
     monkeypatch.setitem(sys.modules, "imageio.v2", None)
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
     capsys.readouterr()
     drawn = []
     real = viz.render_frame
@@ -119,6 +120,14 @@ def test_closed_loop_gif_and_mp4_without_imageio(tmp_path, capsys, monkeypatch):
                  str(tmp_path / "ep.mp4"), "--size", "200"]) == 2
     assert "pip install 'thomas-env[video]'" in capsys.readouterr().err
     assert not drawn  # refused before drawing the frames it could not write
+    # imageio without its ffmpeg plugin: refused early too
+    from thomas_env.errors import ConfigError
+    from thomas_env.viz.scene import check_video_writer
+
+    monkeypatch.setitem(sys.modules, "imageio", type(sys)("imageio"))
+    monkeypatch.setitem(sys.modules, "imageio.v2", type(sys)("imageio.v2"))
+    with pytest.raises(ConfigError, match="imageio-ffmpeg"):
+        check_video_writer()
     for bad in ("0", "-1"):
         assert main(["render", "--case", "300", "--max-frames", bad, "--out",
                      str(tmp_path / "x.gif")]) == 2

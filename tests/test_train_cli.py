@@ -277,6 +277,16 @@ def test_resume_keeps_the_runs_epochs_and_says_when_there_is_nothing_to_train(
     assert "has trained 3 epoch(s), and this run asks for 3: nothing to train" in \
         capsys.readouterr().err
     assert (tmp_path / "done.pt").read_bytes() == (tmp_path / "run3.pt").read_bytes()
+    # the same through the Python API, into a folder that does not exist yet
+    from thomas_env.commands.train import get_trainer
+    from thomas_env.data import load_scenes
+
+    fn = get_trainer("scalar-marginal-v0")
+    res = fn(load_scenes(data_root, split="train"), val_scenes=None, epochs=3,
+             out=tmp_path / "new" / "x.pt", resume=str(tmp_path / "run3.pt"), seed=0,
+             threads=1, progress=False)
+    assert (tmp_path / "new" / "x.pt").read_bytes() == (tmp_path / "run3.pt").read_bytes()
+    assert res["checkpoint"] == str(tmp_path / "new" / "x.pt")
 
 
 def test_training_an_id_that_shares_its_model_says_so(data_root, tmp_path, capsys):

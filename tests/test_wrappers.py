@@ -250,7 +250,8 @@ def test_slots_refuse_a_controlled_agent_that_enters_later():
         slot_parallel_env(scenes=sc, controlled=["1", "6"])
     # the default binds the agents present at reset, and one that never enters in the episode
     # is no obstacle
-    for kw in ({}, {"controlled": "all", "max_steps": 3}):
+    for kw in ({}, {"controlled": "all", "max_steps": 3},
+               {"controlled": "all", "max_steps": 6}):  # 6: agent 6 appears on the last step
         env = slot_parallel_env(scenes=sc, **kw)
         env.reset(seed=0)
         while env.agents:

@@ -850,7 +850,7 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
                 "train_scenes": len(scenes)}
     if rt.init is not None:
         run_meta["init"] = str(rt.init)
-    if start:
+    if start and start < config.epochs:
         for what in _resume_changes(resumed_meta, history, config, parts, len(scenes), meta):
             log(f"note: resumed with {what}: the continuation differs from an "
                 "uninterrupted run")
@@ -860,10 +860,14 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
         log(f"note: {resume} has trained {start} epoch(s), and this run asks for "
             f"{config.epochs}: nothing to train" + (
                 f"; its weights go to {out} as they are" if out is not None else ""))
-        if out is not None and dist_.main:
+        if out is not None:
             path = str(out).format(epoch=start) if "{epoch" in str(out) else out
-            if Path(path).resolve() != Path(resume).resolve():
-                shutil.copyfile(resume, path)
+            if dist_.main and Path(path).resolve() != Path(resume).resolve():
+                # as save_checkpoint writes: the folder made, then a temporary file replaced
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+                tmp = Path(path).with_name(Path(path).name + ".tmp")
+                shutil.copyfile(resume, tmp)
+                os.replace(tmp, path)
             ckpt_path = str(path)
     for epoch in range(start, config.epochs):
         t0 = time.perf_counter()

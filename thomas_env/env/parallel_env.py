@@ -131,15 +131,21 @@ def _bundled_scenes(root: str, split: str) -> tuple[Scene, ...]:
 
     # shared by every env of the process: read-only, so that writing into env.scene's arrays
     # raises instead of changing the scenes of every other env
-    return tuple(_readonly_scene(s) for s in select_scenes(root, split=split))
+    lanes: dict = {}
+    return tuple(_readonly_scene(s, lanes) for s in select_scenes(root, split=split))
 
 
-def _readonly_scene(scene: Scene) -> Scene:
-    """``scene`` with read-only views of its trajectory's and agents' arrays and masks."""
+def _readonly_scene(scene: Scene, lanes: dict) -> Scene:
+    """``scene`` with read-only views of its trajectory's, agents' and lane graph's arrays and
+    of its masks. ``lanes``: the read-only lane graphs made so far, by ``id`` of the original
+    (the scenes of one map share one graph, and so its cached polygons)."""
     from thomas_env.datatypes.prediction import _readonly, _readonly_array
 
+    ro = lanes.get(id(scene.lanes))
+    if ro is None:
+        ro = lanes[id(scene.lanes)] = _readonly(scene.lanes)
     return dataclasses.replace(scene, trajectory=_readonly(scene.trajectory),
-                               agents=_readonly(scene.agents),
+                               agents=_readonly(scene.agents), lanes=ro,
                                tracks_to_predict=_readonly_array(scene.tracks_to_predict),
                                interesting_agent=_readonly_array(scene.interesting_agent))
 

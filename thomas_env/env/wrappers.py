@@ -209,7 +209,8 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
                 m = _controlled_mask(scene, cfg, pres)
             except EnvError:
                 continue  # the env's reset names that
-            late = m & ~pres & tr.valid[:, start + 1: end + 1].any(1)
+            # an agent first appearing on the last step never acts (not a possible agent)
+            late = m & ~pres & tr.valid[:, start + 1: end].any(1)
             if late.any():
                 agent = scene.agents.ids[int(np.flatnonzero(late)[0])]
                 raise ConfigError(

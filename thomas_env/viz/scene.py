@@ -408,6 +408,7 @@ def check_video_writer() -> None:
 
     try:
         import imageio.v2  # noqa: F401
+        import imageio_ffmpeg  # noqa: F401  (imageio's ffmpeg plugin, which writes .mp4)
     except ImportError:
         raise ConfigError("writing .mp4 needs imageio and imageio-ffmpeg: pip install "
                           "'thomas-env[video]' (or write a .gif)") from None
