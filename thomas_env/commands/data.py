@@ -69,7 +69,8 @@ def register(app: typer.Typer) -> None:
         fmt: str = typer.Option(
             "auto", "--format", help="auto, interaction, interaction-tracks or av2."
         ),
-        split: str = typer.Option("val", "--split", help="Split folder of an INTERACTION root."),
+        split: str = typer.Option("val", "--split",
+                                  help="Split folder of an INTERACTION or Argoverse 2 root."),
         lenient: bool = typer.Option(
             False, "--lenient", help="Skip bad tracks / map primitives and report them."
         ),

@@ -523,9 +523,9 @@ def register(app: typer.Typer) -> None:
         """Run every built-in predictor on the bundled default validation split.
 
         Prints the paper's Table 1 (ILVM, SceneTransformer, THOMAS) and Table 2 (ablations) with
-        the evaluation table of every predictor, and writes Markdown, CSV, JSON and two plots
-        (joint metrics bar chart; MR_6 against inference time over THOMAS's N sweep) into
-        --out. Built-ins that cannot be loaded (missing weights or optional dependencies) are
+        the evaluation table of every predictor, and writes Markdown, CSV, JSON and four plots
+        (joint metrics bar chart; MR_6 against inference time over THOMAS's N sweep; SMR and
+        SCR per scenario) into --out. Built-ins that cannot be loaded (missing weights or optional dependencies) are
         skipped with the reason on stderr (and in the JSON's ``skipped`` list).
         """
         import json

@@ -17,7 +17,8 @@ def register(app: typer.Typer) -> None:
             ..., "--submission", help="Directory or .zip of <scenario>_sub.csv files."
         ),
         ground_truth: str = typer.Option(
-            ..., "--ground-truth", help="Directory of ground-truth case files (<scenario>_val.csv)."
+            ..., "--ground-truth",
+            help="Ground-truth case files (<scenario>_val.csv): a folder of them, or one file."
         ),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         allow_missing: bool = typer.Option(
