@@ -222,14 +222,14 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
     Argoverse 2 scenarios that :func:`thomas_env.data.av2_scenario_files` finds (those of the
     split's folder of an Argoverse 2 root, never the other splits) one task per 64 scenarios,
     a folder of INTERACTION case or track files (e.g. a split folder itself;
-    :func:`thomas_env.data.flat_folder_files`) one task per file; anything else one task. The scenes come out in the order
-    :func:`thomas_env.data.load_scenes` gives them.
+    :func:`thomas_env.data.flat_folder_files`) one task per file; anything else one task. The
+    scenes come out in the order :func:`thomas_env.data.load_scenes` gives them.
     """
     from thomas_env.data import (
-        SPLIT_FOLDERS,
         av2_scenario_files,
         flat_folder_files,
         nested_track_files,
+        split_dirs,
     )
     from thomas_env.data._csv import glob_csv
 
@@ -242,19 +242,16 @@ def cache_sources(data: str | None, split: str) -> tuple[list[list[str]], str | 
     if not root.exists():
         raise DataError("no such file or folder", file=root, field="--data")
     if root.is_dir():
-        for name in SPLIT_FOLDERS.get(split, (split,)):
-            folder = root / name
-            if folder.is_dir():
-                files = glob_csv(folder)
-                if files:
-                    return [[str(f)] for f in files], None
-                break
+        folders = split_dirs(root, split)
+        if folders:
+            files = glob_csv(folders[0])
+            if files:
+                return [[str(f)] for f in files], None
         parquets = av2_scenario_files(root, split)
         if parquets:
             return [[str(q) for q in parquets[i:i + 64]]
                     for i in range(0, len(parquets), 64)], None
-        has_split = any((root / n).is_dir() for n in SPLIT_FOLDERS.get(split, (split,)))
-        if not has_split and not ((root / "maps").is_dir() and nested_track_files(root)):
+        if not folders and not ((root / "maps").is_dir() and nested_track_files(root)):
             # a flat folder (a split folder given itself, or files gathered in one folder; an
             # empty split folder is load_scenes' error, below):
             # the files that thomas_env.data.load_scenes reads there, in its order, each a

@@ -77,12 +77,12 @@ def scenes_split(data: str | None, split: str, scenes) -> str:
     itself), which ``--split`` cannot pick from; then the split that all the scenes' files
     name, with a note on stderr where it differs (evaluating ``root/val --split train``
     scored val cases and reported them as train)."""
-    from thomas_env.data import SPLIT_FOLDERS
+    from thomas_env.data import split_dirs
 
     if data in (None, "", "default"):
         return split
     p = Path(data)
-    if p.is_dir() and any((p / n).is_dir() for n in SPLIT_FOLDERS.get(split, (split,))):
+    if p.is_dir() and split_dirs(p, split):
         return split
     have = sorted({s.source.split for s in scenes} - {""})
     if len(have) == 1 and have[0] != split:
@@ -525,8 +525,9 @@ def register(app: typer.Typer) -> None:
         Prints the paper's Table 1 (ILVM, SceneTransformer, THOMAS) and Table 2 (ablations) with
         the evaluation table of every predictor, and writes Markdown, CSV, JSON and four plots
         (joint metrics bar chart; MR_6 against inference time over THOMAS's N sweep; SMR and
-        SCR per scenario) into --out. Built-ins that cannot be loaded (missing weights or optional dependencies) are
-        skipped with the reason on stderr (and in the JSON's ``skipped`` list).
+        SCR per scenario) into --out. Built-ins that cannot be loaded (missing weights or
+        optional dependencies) are skipped with the reason on stderr (and in the JSON's
+        ``skipped`` list).
         """
         import json
 

@@ -70,6 +70,7 @@ __all__ = [
     "read_osm",
     "read_track_files",
     "select_scenes",
+    "split_dirs",
     "spread_subset",
     "write_case_file",
     "write_osm",
@@ -88,8 +89,10 @@ SPLIT_FOLDERS = {
 }
 
 
-def _split_dirs(root: Path, split: str) -> list[Path]:
-    """The folders of ``root`` that :data:`SPLIT_FOLDERS` names for ``split``, in order."""
+def split_dirs(root: str | Path, split: str) -> list[Path]:
+    """The folders of ``root`` that :data:`SPLIT_FOLDERS` names for ``split`` and that exist,
+    in order of preference (:func:`load_scenes` reads the first)."""
+    root = Path(root)
     return [root / n for n in SPLIT_FOLDERS.get(split, (split,)) if (root / n).is_dir()]
 
 
@@ -137,12 +140,12 @@ def av2_scenario_files(root: str | Path, split: str = "val", *,
     direct = sorted(root.glob("scenario_*.parquet"))
     if direct:
         return direct
-    dirs = _split_dirs(root, split)
+    dirs = split_dirs(root, split)
     if dirs:
         if csv_wins and glob_csv(dirs[0]):
             return []
         return sorted(dirs[0].rglob("scenario_*.parquet"))
-    others = sorted({d.name for name in SPLIT_FOLDERS for d in _split_dirs(root, name)
+    others = sorted({d.name for name in SPLIT_FOLDERS for d in split_dirs(root, name)
                      if _has_scenarios(d)})
     if others:
         raise DataError(
@@ -472,7 +475,7 @@ class _Loader:
     # -- folders -------------------------------------------------------------------------
 
     def split_folder(self, root: Path) -> Path | None:
-        dirs = _split_dirs(root, self.split)
+        dirs = split_dirs(root, self.split)
         return dirs[0] if dirs else None
 
     def load_dir(self, p: Path) -> None:

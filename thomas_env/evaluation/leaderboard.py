@@ -260,41 +260,44 @@ def resolve_split(data: str | Path | None, split: str) -> tuple[Path, Path | Non
     Raises:
         DataError: no such path, or a root without the split's folder.
     """
-    from thomas_env.data import SPLIT_FOLDERS, default_data_dir
+    from thomas_env.data import (
+        SPLIT_FOLDERS,
+        av2_scenario_files,
+        default_data_dir,
+        nested_track_files,
+        split_dirs,
+    )
     from thomas_env.data._csv import glob_csv, is_csv
 
+    # what an INTERPRET submission is made of, for the data that is something else
+    cases_only = ("the INTERPRET submission is made of the multi-agent case files "
+                  "(train/val/test_multi-agent/)")
     root = default_data_dir() if data in (None, "", "default") else Path(data)
     if not root.exists():
         raise DataError("no such file or folder", file=root, field="--data")
     if root.is_file():
         if not is_csv(root):
-            what = (" (an Argoverse 2 scenario: the INTERPRET submission is made of INTERACTION "
-                    "case files; use evaluate for Argoverse 2)"
+            what = (f" (an Argoverse 2 scenario: {cases_only}; use evaluate for Argoverse 2)"
                     if root.suffix.lower() == ".parquet" else "")
             raise DataError(f"not a case file (.csv or .csv.gz){what}", file=root,
                             field="--data")
         if "vehicle_tracks_" in root.name or "pedestrian_tracks_" in root.name:
-            raise DataError("a recorded track file, not a case file: the INTERPRET submission "
-                            "is made of the multi-agent case files (train/val/test_multi-agent"
-                            "/); evaluate and render read track files", file=root,
-                            field="--data")
+            raise DataError(f"a recorded track file, not a case file: {cases_only}; evaluate "
+                            "and render read track files", file=root, field="--data")
         return root, None
     names = SPLIT_FOLDERS.get(split, (split,))
-    for n in names:
-        if (root / n).is_dir():
-            return root / n, root
+    folders = split_dirs(root, split)
+    if folders:
+        return folders[0], root
     if _case_files(glob_csv(root)):
         # a folder of case files (a maps/ beside them, if any, is found as for one file)
         return root, None
-    from thomas_env.data import av2_scenario_files, nested_track_files
-
     if glob_csv(root, "*vehicle_tracks_*") or nested_track_files(root):
-        raise DataError("recorded track files, not case files: the INTERPRET submission is made "
-                        "of the multi-agent case files (train/val/test_multi-agent/); evaluate "
-                        "and render read track files", file=root, field="--data")
+        raise DataError(f"recorded track files, not case files: {cases_only}; evaluate and "
+                        "render read track files", file=root, field="--data")
     if av2_scenario_files(root, split):
-        raise DataError("Argoverse 2 scenarios: the INTERPRET submission is made of INTERACTION "
-                        "case files; use evaluate for Argoverse 2", file=root, field="--data")
+        raise DataError(f"Argoverse 2 scenarios: {cases_only}; use evaluate for Argoverse 2",
+                        file=root, field="--data")
     have = sorted(p.name for p in root.iterdir() if p.is_dir())
     raise DataError(
         f"no folder for split {split!r} (looked for {', '.join(n + '/' for n in names)}; "
