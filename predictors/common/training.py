@@ -146,9 +146,11 @@ def augmentation_from_dict(d: dict, source: str = "augment") -> Augmentation:
 def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
                     train_scenes: int, new_meta: dict | None = None) -> list[str]:
     """What a resumed run changes against the checkpoint's run (``meta``): the seed, the
-    batch, the number of epochs, the training data and split (against ``new_meta``), the split of each step's batch over processes x accumulation (``parts``; the same
-    product gives the same run) and the number of training scenes, each as ``"X, the run so
-    far had Y"``. Figures the checkpoint does not record are not compared."""
+    batch, the number of epochs (where the learning rates of the epochs done differ), the split
+    of each step's batch over processes x accumulation (``parts``; the same product gives the
+    same run), the number of training scenes, and the training data and split (against
+    ``new_meta``), each as ``"X, the run so far had Y"``. Figures the checkpoint does not
+    record are not compared."""
     tc = meta.get("train_config") or {}
     out = []
     for key in ("seed", "batch_size"):
@@ -175,11 +177,11 @@ def _resume_changes(meta: dict, history: list, config: TrainConfig, parts: int,
                    f"{meta['train_scenes']}")
     for key in ("data", "split"):  # as the command line records them
         was, now = meta.get(key), (new_meta or {}).get(key)
-        if key == "data" and was is not None and now is not None and was != now and \
-                Path(str(was)).resolve() == Path(str(now)).resolve():
+        if was is None or now is None or was == now:
+            continue
+        if key == "data" and Path(str(was)).resolve() == Path(str(now)).resolve():
             continue  # the same folder written another way
-        if was is not None and now is not None and was != now:
-            out.append(f"{key} {now}, the run so far had {was}")
+        out.append(f"{key} {now}, the run so far had {was}")
     return out
 
 

@@ -271,25 +271,16 @@ def _shared_files(train: tuple[str | None, str], val: tuple[str | None, str]) ->
         return []
 
 
-def _takes(fn, name: str) -> bool:
-    """Whether ``fn`` accepts the keyword ``name`` (by name or through ``**kwargs``)."""
+def _takes(fn, name: str, *, via_kwargs: bool = True) -> bool:
+    """Whether ``fn`` accepts the keyword ``name``: by name, or (``via_kwargs``) through
+    ``**kwargs``."""
     import inspect
 
     try:
         params = inspect.signature(fn).parameters.values()
     except (TypeError, ValueError):
         return False
-    return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
-
-
-def _takes_exactly(fn, name: str) -> bool:
-    """Whether ``fn`` has a parameter called ``name`` (not only ``**kwargs``)."""
-    import inspect
-
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
+    return any(p.name == name or (via_kwargs and p.kind is p.VAR_KEYWORD) for p in params)
 
 
 def _env_int(name: str, default: int) -> int:
@@ -591,7 +582,7 @@ def register(app: typer.Typer) -> None:
         if init is not None and _takes(fn, "init"):
             # the trainer then also adopts the checkpoint's model config (not only its weights)
             kwargs["init"] = str(init)
-        frozen = _takes_exactly(fn, "thomas_checkpoint")
+        frozen = _takes(fn, "thomas_checkpoint", via_kwargs=False)
         if backbone is not None:
             if not frozen:
                 raise ConfigError(f"--backbone: the trainer of {predictor} trains no frozen "

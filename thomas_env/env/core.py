@@ -43,6 +43,7 @@ from thomas_env.datatypes import (
     Snapshot,
     Trajectory,
 )
+from thomas_env.datatypes.prediction import _readonly_array
 from thomas_env.env import dynamics as dyn
 from thomas_env.env import rewards as rew
 from thomas_env.env.config import EnvConfig
@@ -238,20 +239,14 @@ class State:
         """The simulated trajectory (A, T); steps after ``t`` invalid. Read-only views of the
         state's arrays (no copy): writing into them raises instead of changing the
         simulation."""
-        return Trajectory(x=_view(self.x), y=_view(self.y), yaw=_view(self.yaw),
-                          vx=_view(self.vx), vy=_view(self.vy), valid=_view(self.valid),
-                          timestamps_ms=_view(self.scene.trajectory.timestamps_ms))
+        ro = _readonly_array
+        return Trajectory(x=ro(self.x), y=ro(self.y), yaw=ro(self.yaw), vx=ro(self.vx),
+                          vy=ro(self.vy), valid=ro(self.valid),
+                          timestamps_ms=ro(self.scene.trajectory.timestamps_ms))
 
     def to_scene(self) -> Scene:
         """The global scene as simulated so far (the log's agents, lanes and provenance)."""
         return dataclasses.replace(self.scene, trajectory=self.trajectory())
-
-
-def _view(a: np.ndarray) -> np.ndarray:
-    """A read-only view of ``a``."""
-    v = a.view()
-    v.flags.writeable = False
-    return v
 
 
 def _controlled_mask(scene: Scene, config: EnvConfig, present: np.ndarray) -> np.ndarray:

@@ -195,26 +195,16 @@ class SlotParallelEnv(_OverParallelEnv, ParallelEnv):
         cfg = self.par_env.config
         if cfg.controlled in ("initial", "none"):
             return
-        from thomas_env.env.core import _controlled_mask
-
         for scene in self.par_env.scenes:
-            tr = scene.trajectory
             start = scene.current_step if cfg.start_step is None else int(cfg.start_step)
-            t_all = tr.valid.shape[1]
-            if not 0 <= start < t_all - 1:
+            if not 0 <= start < scene.num_steps - 1:
                 continue  # the env's reset names that
-            end = t_all - 1 if cfg.max_steps is None else min(t_all - 1, start + cfg.max_steps)
-            pres = tr.valid[:, start]
-            try:
-                m = _controlled_mask(scene, cfg, pres)
-            except EnvError:
-                continue  # the env's reset names that
-            # an agent first appearing on the last step never acts (not a possible agent)
-            late = m & ~pres & tr.valid[:, start + 1: end].any(1)
-            if late.any():
-                agent = scene.agents.ids[int(np.flatnonzero(late)[0])]
+            # the episode's controlled agents (those that act in it) less those bound at reset
+            bound = set(self._initial(scene))
+            late = [a for a in self.par_env._episode_agents_of(scene) if a not in bound]
+            if late:
                 raise ConfigError(
-                    f"controlled={cfg.controlled!r}: agent {agent} of scene {scene.scene_id} "
+                    f"controlled={cfg.controlled!r}: agent {late[0]} of scene {scene.scene_id} "
                     "enters after the start step, and the slots are bound at reset, so no "
                     "slot could act for it; use controlled='initial' (agents that enter later "
                     "are background), or the parallel env, whose agents may enter")
