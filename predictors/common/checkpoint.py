@@ -36,6 +36,7 @@ from __future__ import annotations
 import os
 import pickle
 import re
+import shutil
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -73,6 +74,20 @@ def save_checkpoint(
     torch.save(obj, tmp)
     os.replace(tmp, path)
     return path
+
+
+def copy_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy checkpoint ``src`` to ``dst`` byte for byte, written as :func:`save_checkpoint`
+    writes (its folder made, a temporary file renamed); returns ``dst``. A no-op where both
+    are the same file."""
+    dst = Path(dst)
+    if dst.resolve() == Path(src).resolve():
+        return dst
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
+    return dst
 
 
 def _first_sentence(text: str, limit: int = 160) -> str:

@@ -40,7 +40,6 @@ import dataclasses
 import datetime
 import math
 import os
-import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -53,7 +52,12 @@ import torch.utils.data
 from torch import nn
 
 from predictors.common.cache import FeatureCache
-from predictors.common.checkpoint import load_into, read_checkpoint, save_checkpoint
+from predictors.common.checkpoint import (
+    copy_checkpoint,
+    load_into,
+    read_checkpoint,
+    save_checkpoint,
+)
 from predictors.common.device import announce, autocast, check_precision, resolve_device
 from predictors.common.features import (
     Augmentation,
@@ -864,12 +868,8 @@ def _fit(model, scenes, sample, make_features, dist_: _Dist, dev: torch.device,
                 f"; its weights go to {out} as they are" if out is not None else ""))
         if out is not None:
             path = str(out).format(epoch=start) if "{epoch" in str(out) else out
-            if dist_.main and Path(path).resolve() != Path(resume).resolve():
-                # as save_checkpoint writes: the folder made, then a temporary file replaced
-                Path(path).parent.mkdir(parents=True, exist_ok=True)
-                tmp = Path(path).with_name(Path(path).name + ".tmp")
-                shutil.copyfile(resume, tmp)
-                os.replace(tmp, path)
+            if dist_.main:
+                copy_checkpoint(resume, path)
             ckpt_path = str(path)
     for epoch in range(start, config.epochs):
         t0 = time.perf_counter()
