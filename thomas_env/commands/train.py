@@ -219,15 +219,14 @@ def first_cached_scenes_note(used: list[str], every: list[str], max_scenes: int
 
 
 def checkpoint_train_config(path: Path) -> dict:
-    """The ``meta.train_config`` a training checkpoint records (``{}`` where it records none or
-    cannot be read: the trainer's own checks then name the problem)."""
-    import torch
+    """The ``meta.train_config`` a training checkpoint records (``{}`` where it records none).
 
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # noqa: BLE001 -- reported by the trainer's read_checkpoint
-        return {}
-    tc = (ck.get("meta") or {}).get("train_config") if isinstance(ck, dict) else None
+    Raises:
+        CheckpointError: as :func:`predictors.common.checkpoint.checkpoint_meta`.
+    """
+    from predictors.common.checkpoint import checkpoint_meta
+
+    tc = checkpoint_meta(path).get("train_config")
     return tc if isinstance(tc, dict) else {}
 
 
