@@ -157,6 +157,13 @@ def test_not_run_rllib_recipe_is_the_readmes():
     assert docs[0].code.strip() == _readme_python_block("PPOConfig").strip()
 
 
+def test_readme_metrics_example_is_the_scoring_pages():
+    """The README's metrics example is docs/scoring.md's, which the examples test runs."""
+    docs = [e for e in EXAMPLES if e.page == "scoring.md" and "print(inputs.pred_xy.shape" in e.code]
+    assert len(docs) == 1 and not docs[0].not_run
+    assert docs[0].code.strip() == _readme_python_block("print(inputs.pred_xy.shape").strip()
+
+
 def test_every_page_is_in_the_nav():
     yaml = pytest.importorskip("yaml", reason="PyYAML comes with the docs extra (mkdocs)")
 
