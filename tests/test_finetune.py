@@ -263,3 +263,16 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed():
     with pytest.raises(CheckpointError, match="missing from the checkpoint"):
         del old["decoder"]["hidden"]
         _same_config(old, now, "old.pt")
+
+
+def test_train_config_threads_default_is_the_machines():
+    from predictors.common.training import TrainConfig
+    from thomas_env.errors import ConfigError
+    from thomas_env.threads import default_threads
+
+    # a Python caller gets the command line's default, not a fixed 2 (4 threads of two
+    # processes on a 2-core machine were measured 4.5x slower than 1 each)
+    assert TrainConfig().threads == default_threads()
+    assert TrainConfig(threads=3).threads == 3
+    with pytest.raises(ConfigError, match="threads must be a positive integer"):
+        TrainConfig(threads=-1)

@@ -44,7 +44,7 @@ def train_baseline(
     resume: str | Path | None = None,
     seed: int = 0,
     batch_size: int = 16,
-    threads: int = 2,
+    threads: int | None = None,
     lr: float = 1e-3,
     max_agents: int = 8,
     progress: bool = True,

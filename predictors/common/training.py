@@ -70,6 +70,7 @@ from predictors.common.fields import config_from_dict
 from predictors.common.validation import evaluate_predictor
 from thomas_env.datatypes import NUM_MODES, Scene
 from thomas_env.errors import CheckpointError, ConfigError, ThomasEnvError
+from thomas_env.threads import resolve_threads
 
 
 @dataclass(frozen=True)
@@ -86,7 +87,9 @@ class TrainConfig:
         seed: seed of every random draw.
         max_agents: predicted (loss) agents per training scene [agents].
         grad_clip: max gradient norm (None: no clipping).
-        threads: torch CPU threads.
+        threads: torch CPU threads (None: :func:`thomas_env.threads.default_threads`, the
+            command line's default: ``(cores - 1)``, at least 1, at most 8; the resolved
+            count is what the config holds and the checkpoint records).
         val_k: modes scored in the per-epoch validation.
         val_max_scenes: validate on at most this many validation scenes, evenly spaced
             through the list (None: all).
@@ -104,7 +107,7 @@ class TrainConfig:
     seed: int = 0
     max_agents: int = 8  # [agents]
     grad_clip: float | None = 5.0
-    threads: int = 2
+    threads: int | None = None
     val_k: int = NUM_MODES
     val_max_scenes: int | None = None
     augment: Augmentation = Augmentation()
@@ -114,6 +117,7 @@ class TrainConfig:
             raise ConfigError(f"epochs must be >= 1, got {self.epochs}")
         if self.batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
+        object.__setattr__(self, "threads", resolve_threads(self.threads))
         if isinstance(self.augment, dict):
             object.__setattr__(self, "augment", augmentation_from_dict(self.augment))
         if not isinstance(self.augment, Augmentation):
@@ -714,7 +718,7 @@ def fit(
             quiet_log(msg)
 
     progress = progress and dist_.main
-    torch.set_num_threads(max(1, int(config.threads)))
+    torch.set_num_threads(config.threads)
     if rt.init is not None and resume is not None:
         raise ConfigError("--init starts a new run from a checkpoint's weights, --resume "
                           "continues one: give one of them")

@@ -53,7 +53,7 @@ def train(
     resume: str | Path | None = None,
     seed: int = 0,
     batch_size: int = 16,
-    threads: int = 2,
+    threads: int | None = None,
     lr: float = 1e-3,
     max_agents: int = 8,
     config: ThomasConfig | None = None,
@@ -79,7 +79,7 @@ def train(
             or equal).
         seed: seed of the initialisation, shuffling and sampling.
         batch_size: scenes per step.
-        threads: torch CPU threads.
+        threads: torch CPU threads (None: the machine's default, as ``TrainConfig``'s).
         lr: initial learning rate.
         max_agents: predicted agents per training scene.
         config: model configuration (default :class:`ThomasConfig`).
