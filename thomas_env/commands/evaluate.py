@@ -14,9 +14,14 @@ from pathlib import Path
 
 import typer
 
-from thomas_env.commands.options import device_option, precision_option, resolve_device_option
+from thomas_env.commands.options import (
+    device_option,
+    lenient_option,
+    precision_option,
+    resolve_device_option,
+)
 from thomas_env.datatypes import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES
-from thomas_env.errors import ConfigError, ThomasEnvError
+from thomas_env.errors import ConfigError, DataError, ThomasEnvError
 
 DATA_HELP = (
     "Scene files or directory (INTERACTION v1.2 layout, Argoverse 2, generated); "
@@ -29,7 +34,7 @@ def _err(msg: str) -> None:
 
 
 def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
-                     progress: bool = True) -> tuple[list, str]:
+                     progress: bool = True, lenient: bool = False) -> tuple[list, str]:
     """Scenes to evaluate and a description of where they came from.
 
     Args:
@@ -39,6 +44,8 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
             (:func:`thomas_env.data.spread_subset`: every scenario is represented, not just the
             first file's); None: all. From Argoverse 2 scenarios only those are read.
         progress: a progress bar over the files loaded, on stderr.
+        lenient: skip bad tracks and map elements instead of stopping at the first (the
+            count and the first few on stderr).
     """
     from thomas_env import data as data_mod
 
@@ -52,9 +59,17 @@ def load_eval_scenes(data: str | None, split: str, max_cases: int | None,
              "evenly spread over the split (only those are read)")
         return data_mod.load_av2_spread(files, max_cases), str(path)
     report = data_mod.LoadReport()
-    scenes = data_mod.select_scenes(path, split=split, progress=progress, report=report)
-    if (missing := report.missing_map_note()) is not None:
-        _err(missing)
+    try:
+        scenes = data_mod.select_scenes(path, split=split, progress=progress, report=report,
+                                        lenient=lenient)
+    except DataError as e:
+        if lenient or e.row in (None, 1):  # not one track's or element's (line 1: the header)
+            raise
+        raise DataError(f"{e.message} (--lenient skips bad tracks and map elements)",
+                        file=e.file, row=e.row, field=e.field) from None
+    for note in (report.skipped_note(), report.missing_map_note()):
+        if note is not None:
+            _err(note)
     if max_cases is not None and max_cases < len(scenes):
         _err(f"--max-cases {max_cases}: {max_cases} of {len(scenes)} cases, evenly spread "
              "over the split")
@@ -419,6 +434,7 @@ def register(app: typer.Typer) -> None:
         force: bool = _shared("force"),
         device: str = device_option(),
         precision: str = precision_option(),
+        lenient: bool = lenient_option(),
         conditional: bool = typer.Option(
             False, "--conditional",
             help="Conditional prediction: give each predictor the ego's logged future and "
@@ -460,11 +476,12 @@ def register(app: typer.Typer) -> None:
             preds = [x for p in loaded
                      for x in (p, *(ShuffledModes(p, seed=s, label_seed=shuffle_repeats > 1)
                                     for s in seeds))]
-        scenes, where = load_eval_scenes(data, split, max_cases, progress)
+        scenes, where = load_eval_scenes(data, split, max_cases, progress, lenient)
         split = scenes_split(data, split, scenes)
         extra = None
         after = None
-        run = replace(run, settings={"data": where, "split": split})
+        run = replace(run, settings={"data": where, "split": split,
+                                     **({"lenient": True} if lenient else {})})
         if bands:
             from thomas_env.evaluation.diagnostics import error_bands
             from thomas_env.predictor import make_predictor, place_predictor

@@ -13,6 +13,14 @@ def device_option(default: str | None = "auto", what: str = "the learned predict
              "or cuda:N (under torchrun, cuda is cuda:LOCAL_RANK).")
 
 
+def lenient_option():
+    """``--lenient``: skip bad tracks and map elements (reported) instead of stopping."""
+    return typer.Option(
+        False, "--lenient",
+        help="Skip bad tracks / map primitives (counted on stderr; inspect --lenient lists "
+             "them) instead of stopping at the first.")
+
+
 def precision_option(default: str | None = "32"):
     """``--precision 32|bf16-mixed``."""
     return typer.Option(default, "--precision",

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import typer
 
+from thomas_env.commands.options import lenient_option
 from thomas_env.commands.strict_json import finite_or_none
 from thomas_env.errors import ConfigError
 
@@ -30,6 +31,7 @@ def register(app: typer.Typer) -> None:
         data: list[str] = typer.Option(
             [], "--data", help="Also score the --split of this data set (repeat)."),
         split: str = typer.Option("val", "--split", help="Split of every --data."),
+        lenient: bool = lenient_option(),
         bundled: bool = typer.Option(
             True, "--bundled/--no-bundled", help="Score the bundled val split."),
         real: bool = typer.Option(
@@ -64,7 +66,7 @@ def register(app: typer.Typer) -> None:
             scenes, _ = load_eval_scenes(None, "val", max_cases, progress)
             datasets["bundled val"] = scenes
         for d in data:
-            scenes, where = load_eval_scenes(d, split, max_cases, progress)
+            scenes, where = load_eval_scenes(d, split, max_cases, progress, lenient)
             datasets[f"{where} ({scenes_split(d, split, scenes)})"] = scenes
         config = EvaluationConfig(metric=MetricConfig(k=k))
         run = RunOptions(workers=workers, threads=threads, progress=progress)

@@ -14,6 +14,7 @@ import json
 import typer
 
 from thomas_env.commands.evaluate import DATA_HELP, load_eval_scenes, scenes_split
+from thomas_env.commands.options import lenient_option
 
 
 def register(app: typer.Typer) -> None:
@@ -30,6 +31,7 @@ def register(app: typer.Typer) -> None:
         horizon: int = typer.Option(None, "--horizon", help="Rollout length [steps]."),
         replan_every: int = typer.Option(5, "--replan-every",
                                          help="Steps between predictions [steps]."),
+        lenient: bool = lenient_option(),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
         """Roll out backgrounds and compare them with the log (realism table)."""
@@ -38,7 +40,7 @@ def register(app: typer.Typer) -> None:
 
         if "predictor" in background and not predictor:
             raise ConfigError("--background predictor needs at least one --predictor ID")
-        scenes, where = load_eval_scenes(data, split, max_cases)
+        scenes, where = load_eval_scenes(data, split, max_cases, lenient=lenient)
         split = scenes_split(data, split, scenes)
         rows = []
         for bg in background:

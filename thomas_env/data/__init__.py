@@ -197,13 +197,15 @@ def select_scenes(
     scenes=None,
     progress: bool = False,
     report: LoadReport | None = None,
+    lenient: bool = False,
 ) -> list[Scene]:
     """The one way the commands, the benchmark and the studies pick their cases: ``scenes``
     when given, else :func:`load_scenes` of ``data`` (None, ``""`` or ``"default"``: the
     bundled default data), then at most ``max_cases`` of them evenly spread over the split
     (:func:`spread_subset`: every scenario is represented, not just the first file's). From a
     folder of Argoverse 2 scenarios only the picked scenarios' files are read. ``progress``:
-    a progress bar over the files read, on stderr; ``report``: as for :func:`load_scenes`.
+    a progress bar over the files read, on stderr; ``report``, ``lenient``: as for
+    :func:`load_scenes`.
 
     Raises:
         ConfigError: ``max_cases`` below 1.
@@ -216,7 +218,8 @@ def select_scenes(
         files = av2_folder_files(path, split)
         if files and max_cases is not None and max_cases < len(files):
             return load_av2_spread(files, max_cases, report=report)
-        scenes = load_scenes(path, split=split, progress=progress, report=report)
+        scenes = load_scenes(path, split=split, progress=progress, report=report,
+                             lenient=lenient)
     scenes = list(scenes)
     return spread_subset(scenes, max_cases) if max_cases is not None else scenes
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 
 @dataclass
@@ -147,6 +148,17 @@ class LoadReport:
     def missing_map_note(self) -> str | None:
         """:func:`missing_map_note` of :attr:`missing_maps`."""
         return missing_map_note(self.missing_maps)
+
+    def skipped_note(self, shown: int = 3) -> str | None:
+        """One line on what a lenient load skipped (None: nothing): the count and the first
+        ``shown`` entries (``thomas-env inspect --lenient PATH`` lists them all)."""
+        if not self.skipped:
+            return None
+        first = "; ".join(f"{e['element']} of {Path(e['file']).name}: {e['reason']}"
+                          for e in self.skipped[:shown])
+        more = f"; and {len(self.skipped) - shown} more" if len(self.skipped) > shown else ""
+        return (f"--lenient: skipped {len(self.skipped)} bad track(s) / map element(s): "
+                f"{first}{more} (thomas-env inspect --lenient lists them all)")
 
     # -- output --------------------------------------------------------------------------
 
