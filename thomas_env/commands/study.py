@@ -28,6 +28,16 @@ def register(app: typer.Typer) -> None:
                                       help="Predictor of the 'predictions' condition."),
         condition: list[str] = typer.Option(
             [], "--condition", help="none | predictions | ground_truth (repeat; default all)."),
+        background: str = typer.Option(
+            "log", "--background", help="The other agents: log (replay) or idm (reactive "
+            "IDM drivers; ground_truth is then their logged future, not their true one)."),
+        modes: int = typer.Option(3, "--modes", help="Scene modes in the observation's "
+                                  "prediction block (every condition)."),
+        prediction_steps: int = typer.Option(30, "--prediction-steps", help="Future steps "
+                                             "in the observation's prediction block."),
+        normalize_obs: bool = typer.Option(
+            False, "--normalize-obs", help="Standardise the observations (SB3 VecNormalize; "
+            "statistics frozen for the evaluation)."),
         out: Path = typer.Option(None, "--out", help="Write the table, JSON and plot here."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -51,7 +61,9 @@ def register(app: typer.Typer) -> None:
             check_out_dir(out)
         cfg = StudyConfig(steps=steps, seeds=seeds, eval_cases=eval_cases,
                           train_cases=train_cases, predictor=predictor,
-                          conditions=tuple(condition) or CONDITIONS)
+                          conditions=tuple(condition) or CONDITIONS, background=background,
+                          modes=modes, prediction_steps=prediction_steps,
+                          normalize_obs=normalize_obs)
         res = run_study(cfg)
         if out is not None:
             res["files"] = write_study(res, out)

@@ -26,7 +26,15 @@ Setup (``thomas-env rl-study``; every number is an option):
   policy's initialisation);
 * evaluation: the deterministic policy on ``eval_cases`` val cases, once each: collision rate
   (episodes with a collision), route progress (metres advanced along the logged route over the
-  metres the log covers in the same steps, capped at :data:`PROGRESS_CAP`) and return;
+  metres the log covers in the same steps, capped at :data:`PROGRESS_CAP`) and return; for
+  each collision, where the ego was hit (:func:`collision_side`: front, side or rear) and how
+  far it was behind its own log then, to tell collisions the ego drove into from those that a
+  log-replayed agent, which cannot react, drove into it;
+* reference: the log's own actions through the same bicycle and bounds
+  (:class:`ExpertPolicy`), evaluated the same way (no training): what driving like the log
+  scores here;
+* background (``background``): the others replay the log (default) or are reactive IDM
+  drivers along their logged paths;
 * intervals: the mean over seeds with a 95 % Student-t interval over the seeds' means (with 3
   seeds, t = 4.30: wide, and honest about it); the collision rate's is cut to 0-100 % and the
   route progress's at its cap.
@@ -45,9 +53,11 @@ from pathlib import Path
 import numpy as np
 
 from thomas_env.errors import ConfigError
-from thomas_env.evaluation.seeds import t_interval
+from thomas_env.evaluation.seeds import t95, t_interval
 
 CONDITIONS = ("none", "predictions", "ground_truth")
+#: the backgrounds the study can put around the ego (``EnvConfig.background``)
+BACKGROUNDS = ("log", "idm")
 #: the action bounds of a car, not of the log replay: the env's defaults (curvature up to
 #: 1 /m, 10 m/s^2, wide enough to replay any logged track) let an untrained Gaussian policy
 #: turn at a 1 m radius at speed and leave the road within 3 steps; measured on 10,000 PPO
@@ -76,6 +86,16 @@ class StudyConfig:
         predictor: the predictor of the ``predictions`` condition.
         n_steps, batch_size, n_epochs, learning_rate, gamma: PPO's (SB3 names).
         conditions: which of :data:`CONDITIONS` to run.
+        background: the other agents: ``"log"`` (replay the log: ``ground_truth`` is then
+            their true future) or ``"idm"`` (reactive IDM drivers along their logged paths:
+            ``ground_truth`` is then their logged future, no longer the true one).
+        modes, prediction_steps: of the observation's prediction block (its
+            ``ObservationConfig.num_modes`` and ``prediction_steps``), the same in every
+            condition: ``modes x (1 + 8) x prediction_steps x 2`` numbers, 1,620 by default.
+        normalize_obs: train on observations standardised by SB3's ``VecNormalize`` (running
+            mean and std of every entry, clipped at 10; rewards left as they are), and
+            evaluate with the statistics frozen at the end of training. Off: the raw
+            observation (metres, m/s), as the env gives it.
     """
 
     steps: int = 20_000
@@ -90,10 +110,14 @@ class StudyConfig:
     learning_rate: float = 3e-4
     gamma: float = 0.99
     conditions: tuple[str, ...] = CONDITIONS
+    background: str = "log"
+    modes: int = 3
+    prediction_steps: int = 30
+    normalize_obs: bool = False
 
     def __post_init__(self) -> None:
         for name in ("steps", "seeds", "train_cases", "eval_cases", "n_steps", "batch_size",
-                     "n_epochs"):
+                     "n_epochs", "modes", "prediction_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"rl-study: {name} must be an integer >= 1, got {v!r}")
@@ -101,6 +125,9 @@ class StudyConfig:
         if bad or not self.conditions:
             raise ConfigError(f"rl-study: conditions must be among {', '.join(CONDITIONS)}, "
                               f"got {list(self.conditions)}")
+        if self.background not in BACKGROUNDS:
+            raise ConfigError(f"rl-study: background must be one of {', '.join(BACKGROUNDS)}, "
+                              f"got {self.background!r}")
 
 
 def _cases(split: str, scenarios, n: int):
@@ -120,13 +147,56 @@ def _env(scenes, condition: str, cfg: StudyConfig, seed: int):
                  "ground_truth": LogOracle(scenes)}[condition]
     return thomas_env.single_agent_env(
         scenes=scenes, predictor=predictor, shuffle=True, threads=1,
-        dynamics=dict(RL_DYNAMICS), observation={"self_prediction": False},
-        scoring={"enabled": False})
+        dynamics=dict(RL_DYNAMICS), scoring={"enabled": False}, background=cfg.background,
+        observation={"self_prediction": False, "num_modes": cfg.modes,
+                     "prediction_steps": cfg.prediction_steps})
+
+
+#: where the other agent is, seen from the ego at the collision: its centre's bearing in the
+#: ego's frame within 45 degrees of straight ahead is ``"front"`` (the ego drove into it),
+#: beyond 135 degrees ``"rear"`` (it drove into the ego), between them ``"side"``
+COLLISION_SIDES = ("front", "side", "rear")
+
+
+def collision_side(state, me: int) -> tuple[str, float]:
+    """Where the ego ``me`` was hit at ``state.t`` (one of :data:`COLLISION_SIDES`, of the
+    overlapping agent nearest to the ego; ``"unknown"`` if none overlaps) and how far the ego
+    is behind its own log there [m] (the log's arc length along the ego's logged path minus
+    the ego's; negative: ahead of it)."""
+    from thomas_env.geometry.collision import boxes_overlap
+
+    t, st = state.t, state.statics
+    x, y, yaw, ok = state.x[:, t], state.y[:, t], state.yaw[:, t], state.valid[:, t].copy()
+    ok[me] = False
+    others = np.flatnonzero(ok)
+    lag = float(st.paths.s[me, min(t, st.paths.s.shape[1] - 1)] - state.path_s[me])
+    if others.size == 0:
+        return "unknown", lag
+    xy = np.stack([x, y], -1)
+    hit = boxes_overlap(xy[me][None], yaw[me], st.length[me], st.width[me], xy[others],
+                        yaw[others], st.length[others], st.width[others])
+    if not hit.any():
+        return "unknown", lag
+    hits = others[hit]
+    j = hits[np.argmin(np.hypot(x[hits] - x[me], y[hits] - y[me]))]
+    dx, dy = x[j] - x[me], y[j] - y[me]
+    c, s = np.cos(yaw[me]), np.sin(yaw[me])
+    bearing = abs(float(np.degrees(np.arctan2(c * dy - s * dx, c * dx + s * dy))))
+    side = "front" if bearing <= 45.0 else "rear" if bearing >= 135.0 else "side"
+    return side, lag
 
 
 def evaluate_policy(model, env, episodes: int) -> dict:
-    """The deterministic policy on ``episodes`` cases (each once, in order)."""
+    """The deterministic policy on ``episodes`` cases (each once, in order).
+
+    ``model``: anything with SB3's ``predict(obs, deterministic=True) -> (action, state)``.
+    Returns the collision rate, route progress and return (means over the episodes), and for
+    the episodes with a collision where the ego was hit (``collisions``: counts by
+    :data:`COLLISION_SIDES`) and how far it was behind its log then (``lag_at_collision_m``,
+    one value per collision [m])."""
     coll, prog, rets = [], [], []
+    sides = dict.fromkeys((*COLLISION_SIDES, "unknown"), 0)
+    lags = []
     for i in range(episodes):
         obs, _ = env.reset(options={"scene": i})
         st = env.par_env.sim_state
@@ -138,6 +208,10 @@ def evaluate_policy(model, env, episodes: int) -> dict:
             act, _ = model.predict(obs, deterministic=True)
             obs, r, term, trunc, info = env.step(act)
             ret += float(r)
+            if info.get("collided") and not hit:
+                side, lag = collision_side(env.par_env.sim_state, me)
+                sides[side] += 1
+                lags.append(lag)
             hit = hit or bool(info.get("collided"))
             if term or trunc:
                 break
@@ -151,7 +225,31 @@ def evaluate_policy(model, env, episodes: int) -> dict:
         coll.append(float(hit))
         rets.append(ret)
     return {"collision_rate": float(np.mean(coll)), "progress": float(np.mean(prog)),
-            "return": float(np.mean(rets)), "episodes": episodes}
+            "return": float(np.mean(rets)), "episodes": episodes, "collisions": sides,
+            "lag_at_collision_m": lags}
+
+
+class _NormalizedPolicy:
+    """``model.predict`` on observations standardised by the (frozen) ``VecNormalize``
+    statistics the model was trained with."""
+
+    def __init__(self, model, vec_normalize) -> None:
+        self.model, self.norm = model, vec_normalize
+
+    def predict(self, obs, deterministic: bool = True):
+        return self.model.predict(self.norm.normalize_obs(obs), deterministic=deterministic)
+
+
+class ExpertPolicy:
+    """The reference policy of :func:`run_study`: each step, the action that brings the ego to
+    its logged next state through the bicycle model (the env's ``expert_action``), i.e. the
+    log's own driving within the study's car bounds; ``predict`` as SB3's."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+
+    def predict(self, obs, deterministic: bool = True):
+        return self.env.expert_action(), None
 
 
 def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
@@ -167,27 +265,68 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
     train = _cases("train", cfg.scenarios, cfg.train_cases)
     val = _cases("val", cfg.scenarios, cfg.eval_cases)
     t_start = time.perf_counter()
+    ref_env = _env(val, "none", cfg, 0)
+    reference = evaluate_policy(ExpertPolicy(ref_env), ref_env, len(val))
+    note(f"rl-study: reference (the log's actions): collision {reference['collision_rate']:.3f}"
+         f", progress {reference['progress']:.3f}, return {reference['return']:.2f}")
     runs = []
     for condition in cfg.conditions:
         for seed in range(cfg.seeds):
             t0 = time.perf_counter()
             env = _env(train, condition, cfg, seed)
             env.reset(seed=seed)
+            if cfg.normalize_obs:
+                from stable_baselines3.common.monitor import Monitor
+                from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+                env = VecNormalize(DummyVecEnv([lambda env=env: Monitor(env)]), norm_obs=True,
+                                   norm_reward=False)
             model = PPO("MultiInputPolicy", env, n_steps=cfg.n_steps,
                         batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
                         learning_rate=cfg.learning_rate, gamma=cfg.gamma, seed=seed, verbose=0,
                         device="cpu")
             model.learn(cfg.steps, progress_bar=False)
             train_s = time.perf_counter() - t0
-            ev = evaluate_policy(model, _env(val, condition, cfg, seed), len(val))
+            policy = model
+            if cfg.normalize_obs:
+                env.training = False  # freeze the statistics for the evaluation
+                policy = _NormalizedPolicy(model, env)
+            ev = evaluate_policy(policy, _env(val, condition, cfg, seed), len(val))
             runs.append({"condition": condition, "seed": seed, "train_seconds": train_s,
                          "timesteps": int(model.num_timesteps), **ev})
             note(f"rl-study: {condition} seed {seed}: collision {ev['collision_rate']:.3f}, "
                  f"progress {ev['progress']:.3f}, return {ev['return']:.2f} "
                  f"({train_s:.0f} s)")
     return {"config": asdict(cfg), "train_cases": len(train), "eval_cases": len(val),
-            "runs": runs, "summary": summarise(runs, cfg.conditions),
+            "reference": reference, "runs": runs, "summary": summarise(runs, cfg.conditions),
             "seconds": time.perf_counter() - t_start}
+
+
+def difference_interval(a, b, bounds: tuple[float, float] | None = None) -> dict:
+    """Mean of ``a`` minus mean of ``b`` (independent runs: PPO seeds of two conditions) with
+    its 95 % Welch interval (unequal variances; the Welch-Satterthwaite degrees of freedom
+    rounded down, so the interval is a little wide), cut to ``bounds`` as :func:`t_interval`
+    cuts its. Fewer than two runs on a side: low = high = the difference."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size == 0 or b.size == 0:
+        return {"mean": float("nan"), "low": float("nan"), "high": float("nan")}
+    d = float(a.mean() - b.mean())
+    if a.size < 2 or b.size < 2:
+        return {"mean": d, "low": d, "high": d}
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = float(np.sqrt(va + vb))
+    if se == 0.0:
+        return {"mean": d, "low": d, "high": d}
+    df = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
+    half = t95(max(1, int(np.floor(df + 1e-9)))) * se  # 3.9999999 is 4
+    out = {"mean": d, "low": d - half, "high": d + half}
+    if bounds is not None:
+        lo, hi = max(out["low"], bounds[0]), min(out["high"], bounds[1])
+        if (lo, hi) != (out["low"], out["high"]):
+            out.update(low=lo, high=hi, clipped=True)
+    return out
 
 
 def summarise(runs: list[dict], conditions) -> dict:
@@ -199,31 +338,87 @@ def summarise(runs: list[dict], conditions) -> dict:
         rs = [r for r in runs if r["condition"] == condition]
         summary[condition] = {m: t_interval([r[m] for r in rs], bounds)
                               for m, bounds in FIGURE_BOUNDS.items()}
+        sides = {k: sum(r.get("collisions", {}).get(k, 0) for r in rs)
+                 for k in (*COLLISION_SIDES, "unknown")}
+        lags = [x for r in rs for x in r.get("lag_at_collision_m", [])]
+        summary[condition]["collisions"] = sides
+        summary[condition]["lag_at_collision_m"] = float(np.median(lags)) if lags else None
+    base = [r for r in runs if r["condition"] == "none"]
+    for condition in conditions:
+        if condition == "none" or not base:
+            continue
+        rs = [r for r in runs if r["condition"] == condition]
+        summary[condition]["minus_none"] = {
+            m: difference_interval([r[m] for r in rs], [r[m] for r in base],
+                                   (-1.0, 1.0) if m == "collision_rate" else None)
+            for m in FIGURE_BOUNDS}
     return summary
 
 
 def study_markdown(res: dict) -> str:
-    """The summary table (means over seeds with 95 % intervals)."""
+    """The summary table (means over seeds with 95 % intervals) with the reference policy's
+    row, each condition's difference to ``none`` (Welch intervals) and where the ego was hit
+    in the episodes with a collision (all seeds together)."""
     c = res["config"]
+    bg = c.get("background", "log")
+    others = ("the others replay the log" if bg == "log"
+              else "the others are reactive IDM drivers")
     lines = [f"PPO on the ego, {c['steps']:,} steps per run, {c['seeds']} seeds per condition, "
              f"{res['train_cases']} train / {res['eval_cases']} val cases of "
-             f"{', '.join(c['scenarios'])}; mean over seeds [95 % interval, a rate's cut to "
-             f"0-100 %, route progress at its cap {PROGRESS_CAP}].", "",
+             f"{', '.join(c['scenarios'])}, {others}, prediction block of {c.get('modes', 3)} "
+             f"mode(s) x {c.get('prediction_steps', 30)} steps"
+             f"{', observations standardised (VecNormalize)' if c.get('normalize_obs') else ''}"
+             f"; mean over seeds [95 % interval, a rate's "
+             f"cut to 0-100 %, route progress at its cap {PROGRESS_CAP}].", "",
              "| observation | collision rate [%] | route progress | return |",
              "|---|---|---|---|"]
+    truth = ("ground-truth futures (upper bound)" if bg == "log"
+             else "logged futures (not the reactive drivers' true futures)")
     names = {"none": "no predictions", "predictions": f"predictions ({c['predictor']})",
-             "ground_truth": "ground-truth futures (upper bound)"}
+             "ground_truth": truth}
     for cond, s in res["summary"].items():
         cr, pr, rt = s["collision_rate"], s["progress"], s["return"]
         lines.append(f"| {names[cond]} | {100 * cr['mean']:.1f} [{100 * cr['low']:.1f}, "
                      f"{100 * cr['high']:.1f}] | {pr['mean']:.3f} [{pr['low']:.3f}, "
                      f"{pr['high']:.3f}] | {rt['mean']:.2f} [{rt['low']:.2f}, "
                      f"{rt['high']:.2f}] |")
+    ref = res.get("reference")
+    if ref is not None:
+        lines.append(f"| reference: the log's own actions (no training) | "
+                     f"{100 * ref['collision_rate']:.1f} | {ref['progress']:.3f} | "
+                     f"{ref['return']:.2f} |")
+    diffs = [(names[cond], s["minus_none"]) for cond, s in res["summary"].items()
+             if "minus_none" in s]
+    if diffs:
+        lines += ["", "Difference to no predictions (mean over seeds, 95 % Welch interval):", "",
+                  "| observation | collision rate [points] | route progress | return |",
+                  "|---|---|---|---|"]
+        for name, d in diffs:
+            cr, pr, rt = d["collision_rate"], d["progress"], d["return"]
+            lines.append(f"| {name} | {100 * cr['mean']:+.1f} [{100 * cr['low']:+.1f}, "
+                         f"{100 * cr['high']:+.1f}] | {pr['mean']:+.3f} [{pr['low']:+.3f}, "
+                         f"{pr['high']:+.3f}] | {rt['mean']:+.2f} [{rt['low']:+.2f}, "
+                         f"{rt['high']:+.2f}] |")
+    lines += ["", "Where the ego was hit (episodes with a collision, all seeds; the other "
+              "agent's bearing from the ego: front within 45 degrees of its heading, rear "
+              "beyond 135) and the median of how far the ego was behind its own log then:", "",
+              "| observation | front | side | rear | ego behind its log [m] |",
+              "|---|---|---|---|---|"]
+    rows = [(names[cond], s["collisions"], s["lag_at_collision_m"])
+            for cond, s in res["summary"].items() if "collisions" in s]
+    if ref is not None and "collisions" in ref:
+        lags = ref["lag_at_collision_m"]
+        rows.append(("reference: the log's own actions", ref["collisions"],
+                     float(np.median(lags)) if lags else None))
+    for name, sides, lag in rows:
+        lines.append(f"| {name} | {sides['front']} | {sides['side']} | {sides['rear']} | "
+                     f"{'-' if lag is None else f'{lag:.1f}'} |")
     return "\n".join(lines) + "\n"
 
 
 def study_plot(res: dict, path: str | Path) -> Path:
-    """Bars with 95 % intervals: collision rate and route progress per condition."""
+    """Bars with 95 % intervals: collision rate, route progress and return per condition, the
+    seeds as dots and the reference policy (the log's actions) as a dashed line."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -243,14 +438,18 @@ def study_plot(res: dict, path: str | Path) -> Path:
             ax.bar(i, m, color=colours[cond], yerr=err, capsize=4)
             seeds = [scale * r[metric] for r in res["runs"] if r["condition"] == cond]
             ax.scatter([i] * len(seeds), seeds, color="black", s=8, zorder=3)
+        ref = res.get("reference")
+        if ref is not None:
+            ax.axhline(scale * ref[metric], color="black", linestyle="--", linewidth=1.0)
         ax.set_xticks(range(len(conds)))
         ax.set_xticklabels([{"none": "none", "predictions": "predicted",
                              "ground_truth": "true"}[c] for c in conds], fontsize=8)
         ax.set_title(label, fontsize=9)
         ax.grid(axis="y", alpha=0.3)
+    dashed = "; dashed: the log's own actions" if res.get("reference") is not None else ""
     fig.suptitle(f"PPO on the ego ({res['config']['steps']:,} steps, "
-                 f"{res['config']['seeds']} seeds; bars: mean, 95 % interval; dots: seeds)",
-                 fontsize=9)
+                 f"{res['config']['seeds']} seeds; bars: mean, 95 % interval; dots: seeds"
+                 f"{dashed})", fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     return path
@@ -267,5 +466,6 @@ def write_study(res: dict, out: str | Path) -> dict[str, str]:
             "plot": str(png)}
 
 
-__all__ = ["CONDITIONS", "StudyConfig", "evaluate_policy", "run_study", "study_markdown",
-           "study_plot", "write_study"]
+__all__ = ["BACKGROUNDS", "COLLISION_SIDES", "CONDITIONS", "ExpertPolicy", "StudyConfig",
+           "collision_side", "difference_interval", "evaluate_policy", "run_study",
+           "study_markdown", "study_plot", "write_study"]
