@@ -215,3 +215,15 @@ def test_difference_interval_is_welchs():
     cut = difference_interval([0.9, 1.0], [0.0, 0.5], (-1.0, 1.0))
     assert cut["high"] == 1.0 and cut["clipped"]
     assert difference_interval([0.5], [0.1, 0.2])["low"] == pytest.approx(0.35)
+
+
+def test_collision_side_without_the_egos_log_has_no_lag():
+    from thomas_env.studies.rl import collision_side, summarise
+
+    st = _two_car_state(3.0, 0.0)
+    st.statics.paths.s[0, 1] = np.nan  # the log has no position for the ego at t
+    assert collision_side(st, 0) == ("front", None)
+    runs = [{"condition": "none", "collision_rate": 0.5, "progress": 1.0, "return": 0.0,
+             "collisions": {"front": 2, "side": 0, "rear": 0, "unknown": 0},
+             "lag_at_collision_m": [None, 1.5]}]
+    assert summarise(runs, ["none"])["none"]["lag_at_collision_m"] == 1.5

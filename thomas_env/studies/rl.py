@@ -162,7 +162,7 @@ def collision_side(state, me: int) -> tuple[str, float]:
     """Where the ego ``me`` was hit at ``state.t`` (one of :data:`COLLISION_SIDES`, of the
     overlapping agent nearest to the ego; ``"unknown"`` if none overlaps) and how far the ego
     is behind its own log there [m] (the log's arc length along the ego's logged path minus
-    the ego's; negative: ahead of it)."""
+    the ego's; negative: ahead of it; None where the log has no position for the ego)."""
     from thomas_env.geometry.collision import boxes_overlap
 
     t, st = state.t, state.statics
@@ -170,6 +170,7 @@ def collision_side(state, me: int) -> tuple[str, float]:
     ok[me] = False
     others = np.flatnonzero(ok)
     lag = float(st.paths.s[me, min(t, st.paths.s.shape[1] - 1)] - state.path_s[me])
+    lag = lag if np.isfinite(lag) else None  # the ego's log has no position at t
     if others.size == 0:
         return "unknown", lag
     xy = np.stack([x, y], -1)
@@ -340,7 +341,7 @@ def summarise(runs: list[dict], conditions) -> dict:
                               for m, bounds in FIGURE_BOUNDS.items()}
         sides = {k: sum(r.get("collisions", {}).get(k, 0) for r in rs)
                  for k in (*COLLISION_SIDES, "unknown")}
-        lags = [x for r in rs for x in r.get("lag_at_collision_m", [])]
+        lags = [x for r in rs for x in r.get("lag_at_collision_m", []) if x is not None]
         summary[condition]["collisions"] = sides
         summary[condition]["lag_at_collision_m"] = float(np.median(lags)) if lags else None
     base = [r for r in runs if r["condition"] == "none"]
@@ -407,7 +408,7 @@ def study_markdown(res: dict) -> str:
     rows = [(names[cond], s["collisions"], s["lag_at_collision_m"])
             for cond, s in res["summary"].items() if "collisions" in s]
     if ref is not None and "collisions" in ref:
-        lags = ref["lag_at_collision_m"]
+        lags = [x for x in ref["lag_at_collision_m"] if x is not None]
         rows.append(("reference: the log's own actions", ref["collisions"],
                      float(np.median(lags)) if lags else None))
     for name, sides, lag in rows:
