@@ -229,3 +229,32 @@ def test_scored_agents_not_forecast_are_counted_and_noted(tmp_path, capsys):
     assert main(["evaluate", "-p", "first-only-test-v0", "--max-cases", "4",
                  "--no-progress"]) == 0
     assert "did not forecast" in capsys.readouterr().err
+
+
+def test_probabilities_and_yaw_given_as_lists_are_taken_as_arrays():
+    """They passed validate() and then failed inside the scoring and the env with an internal
+    TypeError (-list, list[order])."""
+    import thomas_env
+    from thomas_env.datatypes import Snapshot
+    from thomas_env.metrics import build_inputs, compute_metrics
+    from thomas_env.testing.synthetic import synthetic_scene
+
+    sc = synthetic_scene(num_agents=3, seed=4)
+    snap = Snapshot.from_scene(sc)
+    xy = np.repeat(snap.current_xy[None, :, None], snap.future_steps, axis=2)
+
+    def predict(s):
+        return JointPrediction(trajectories=np.repeat(s.current_xy[None, :, None],
+                                                      s.future_steps, axis=2),
+                               probabilities=[1.0],
+                               yaw=np.zeros((1, s.num_agents, s.future_steps)).tolist())
+
+    pred = predict(snap)
+    pred.validate(snap.num_agents, snap.future_steps)
+    assert isinstance(pred.probabilities, np.ndarray) and pred.yaw.dtype == np.float64
+    assert np.array_equal(pred.sorted_by_probability().trajectories, xy)
+    res = compute_metrics(build_inputs([sc], [pred]))
+    assert bool(res["minADE"].valid[0])
+    env = thomas_env.parallel_env(scenes=[sc], predictor=predict, max_steps=2)
+    env.reset(seed=0)
+    env.step({a: np.zeros(2, np.float32) for a in env.agents})

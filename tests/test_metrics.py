@@ -422,3 +422,48 @@ def test_metric_registry_carries_the_metadata_and_refuses_duplicates():
     with pytest.raises(ConfigError, match="unit"):
         register_metric("bad-unit", METRICS["SMR"].fn, unit="inches")
     assert "bad-unit" not in METRICS
+
+
+@pytest.mark.parametrize("single_case", [False, True])
+def test_nan_in_an_agent_not_forecast_changes_no_metric(single_case):
+    """An agent with agent_valid False "may hold anything": NaN there gave NaN minSADE and
+    minSFDE and pruned every collision pair (SCR 0 instead of 1)."""
+    from thomas_env.metrics.inputs import _single_case
+
+    sc = synthetic_scene(num_agents=4, seed=3)
+    t = sc.current_step
+    a = sc.num_agents
+    # every agent drives to one point: the forecast agents collide with each other
+    xy = np.zeros((1, a, 30, 2))
+    xy[..., 0] = sc.trajectory.x[:, t + 30].mean()
+    xy[..., 1] = sc.trajectory.y[:, t + 30].mean()
+    valid = np.ones(a, bool)
+    valid[-1] = False
+    out = {}
+    for fill in (0.0, np.nan):
+        tr = xy.copy()
+        tr[:, -1] = fill
+        pred = JointPrediction(trajectories=tr, probabilities=np.ones(1), agent_valid=valid)
+        pred.validate()
+        inputs = (_single_case(sc, pred, step=t, future_steps=30, k=6) if single_case
+                  else build_inputs([sc], [pred], k=6))
+        out[fill] = {n: (float(v.value[0]), bool(v.valid[0]))
+                     for n, v in compute_metrics(inputs, MetricConfig(k=6)).items()}
+    assert out[0.0] == out[np.nan]
+    assert out[0.0]["SCR"] == (1.0, True) and np.isfinite(out[0.0]["minSADE"][0])
+
+
+def test_colliding_pairs_ignore_nan_of_masked_agents():
+    from thomas_env.geometry.collision import colliding_pairs
+
+    xy = np.zeros((1, 1, 3, 2, 2))  # (B, K, N, T, 2): 3 agents, 2 steps
+    xy[0, 0, 1] = [[0.5, 0.0], [0.5, 0.0]]  # agents 0 and 1 overlap at both steps
+    xy[0, 0, 2] = np.nan                     # agent 2 masked
+    yaw = np.zeros((1, 1, 3, 2))
+    size = (np.full((1, 3), 4.5), np.full((1, 3), 1.8))
+    valid = np.ones((1, 3, 2), bool)
+    valid[0, 2] = False
+    got = colliding_pairs(xy, yaw, *size, valid)
+    xy[0, 0, 2] = 0.0
+    ref = colliding_pairs(xy, yaw, *size, valid)
+    assert [g.tolist() for g in got] == [r.tolist() for r in ref] and len(ref[0]) == 1

@@ -31,6 +31,28 @@ def test_a_bare_function_is_refused_with_the_fix():
         registry.pop("factory-stay-v0", None)
 
 
+def test_a_bare_function_named_by_a_string_entry_point_is_refused_when_made():
+    # the pyproject entry-point route is always a 'module:attr' string: the function is only
+    # seen when imported, and was called as a factory (an internal TypeError)
+    thomas_env.register_predictor("bare-str-v0", entry_point="tests.test_predictor_call:_stay")
+    try:
+        with pytest.raises(ConfigError, match="predictor_from_function"):
+            thomas_env.make_predictor("bare-str-v0")
+        thomas_env.register_predictor("obj-str-v0", entry_point="thomas_env.predictor:registry")
+        with pytest.raises(ConfigError, match="is a dict, not a Predictor class or factory"):
+            thomas_env.make_predictor("obj-str-v0")
+    finally:
+        registry.pop("bare-str-v0", None)
+        registry.pop("obj-str-v0", None)
+
+
+def test_a_predictor_instance_as_entry_point_is_refused():
+    obj = predictor_from_function(_stay)
+    with pytest.raises(ConfigError, match="instance: pass the class or a factory"):
+        thomas_env.register_predictor("inst-stay-v0", entry_point=obj)
+    assert "inst-stay-v0" not in registry
+
+
 def _snaps(n=3):
     return [Snapshot.from_scene(synthetic_scene(num_agents=3, seed=i)) for i in range(n)]
 

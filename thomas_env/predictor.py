@@ -307,14 +307,11 @@ def register_predictor(
     if not _ID_RE.match(id):
         raise ConfigError(f"predictor id {id!r} must look like 'name-v0' (versioned)")
     old = registry.get(id)
-    if callable(entry_point) and not isinstance(entry_point, type) and _is_plain_function(
-            entry_point):
+    if not callable(entry_point) and not isinstance(entry_point, str):
         raise ConfigError(
-            f"entry point of {id!r} is a function {getattr(entry_point, '__name__', '')!r}, "
-            "not a predictor factory: wrap a snapshot -> JointPrediction function with "
-            "thomas_env.predictor_from_function (entry_point=lambda: "
-            "predictor_from_function(fn)), or pass a Predictor class or a factory that takes "
-            "keyword arguments only")
+            f"entry point of {id!r} is a {type(entry_point).__name__} instance: pass the class "
+            "or a factory (entry_point=lambda: obj) or a 'module:attr' string, not an object")
+    _refuse_plain_function(id, entry_point)
     if trainer is not None and ":" not in str(trainer):
         raise ConfigError(f"trainer {trainer!r} of {id!r} must be 'module:function'")
     if isinstance(tables, str):
@@ -338,6 +335,20 @@ def register_predictor(
         )
     registry[id] = PredictorSpec(id, entry_point, dict(kwargs), description, trainer=trainer,
                                  checkpoint=checkpoint, tables=tables or ())
+
+
+def _refuse_plain_function(id: str, entry_point) -> None:
+    """:class:`ConfigError` for a bare ``snapshot -> JointPrediction`` function given (or
+    imported from a ``"module:attr"`` string) as an entry point: it would be called as a
+    factory with keyword arguments and fail with a ``TypeError``."""
+    if callable(entry_point) and not isinstance(entry_point, type) and _is_plain_function(
+            entry_point):
+        raise ConfigError(
+            f"entry point of {id!r} is a function {getattr(entry_point, '__name__', '')!r}, "
+            "not a predictor factory: wrap a snapshot -> JointPrediction function with "
+            "thomas_env.predictor_from_function (entry_point=lambda: "
+            "predictor_from_function(fn)), or pass a Predictor class or a factory that takes "
+            "keyword arguments only")
 
 
 def _is_plain_function(fn) -> bool:
@@ -444,6 +455,11 @@ def make_predictor(id: str, **kwargs) -> Predictor:
     """Instantiate the predictor registered as ``id`` with ``kwargs`` over its defaults."""
     spec = predictor_spec(id)
     ctor = spec.load()
+    if isinstance(spec.entry_point, str):  # a 'module:attr' string names what it names
+        if not callable(ctor):
+            raise ConfigError(f"entry point {spec.entry_point!r} of {id!r} is a "
+                              f"{type(ctor).__name__}, not a Predictor class or factory")
+        _refuse_plain_function(id, ctor)
     obj = ctor(**{**spec.kwargs, **kwargs})
     if not isinstance(obj, Predictor):
         if callable(obj) and not hasattr(obj, "predict"):

@@ -230,6 +230,8 @@ def _readonly(obj):
 #: the real-valued fields of :class:`JointPrediction` (float64 after construction)
 _REAL_FIELDS = ("trajectories", "probabilities", "yaw", "marginal_trajectories",
                 "marginal_probabilities")
+#: the real fields a list or tuple is taken for as an array (all but the trajectories)
+_LIST_FIELDS = _REAL_FIELDS[1:]
 
 
 def _castable(dtype: np.dtype) -> bool:
@@ -259,8 +261,10 @@ class JointPrediction:
     Attributes:
         trajectories: (L, A, T, 2) future positions [m] in the scene frame for L scene modes,
             the A agents of the snapshot (same order) and T future steps (step 1 is ``dt``
-            after the current time). Agents with ``agent_valid`` False may hold anything finite.
-        probabilities: (L,) scene-mode probabilities, >= 0, summing to 1.
+            after the current time); a numpy array. Agents with ``agent_valid`` False may
+            hold anything (NaN too: the metrics and the env never read them).
+        probabilities: (L,) scene-mode probabilities, >= 0, summing to 1 (a list or tuple is
+            taken as an array, as for ``yaw``, ``agent_valid`` and the marginal fields).
         yaw: optional (L, A, T) headings [rad]; when absent, metrics that need headings
             estimate them from positions (:func:`thomas_env.geometry.estimate_yaw`).
         agent_valid: optional (A,) bool, False for agents the predictor did not forecast
@@ -286,9 +290,16 @@ class JointPrediction:
     marginal_probabilities: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        # a list or tuple mask is taken as an array (its dtype is checked by validate)
-        if isinstance(self.agent_valid, (list, tuple)):
-            object.__setattr__(self, "agent_valid", np.asarray(self.agent_valid))
+        # a list or tuple mask, probabilities or yaw is taken as an array (dtypes and shapes
+        # are checked by validate; ragged lists stay as they are, for validate to name).
+        # trajectories must be an array: a list or a torch tensor there gets validate's error
+        for name in ("agent_valid", *_LIST_FIELDS):
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                try:
+                    object.__setattr__(self, name, np.asarray(value))
+                except (TypeError, ValueError):
+                    pass
         # frozen: normalise the dtypes in place, as the other frozen datatypes do
         for name in _REAL_FIELDS:
             value = getattr(self, name)

@@ -365,6 +365,9 @@ def colliding_pairs(
     # slack on the pruning tests, relative to the coordinates' float precision
     eps = np.finfo(xy.dtype).eps if np.issubdtype(xy.dtype, np.floating) else 1e-16
     scale = max(float(xy.max(initial=0.0)), -float(xy.min(initial=0.0))) if xy.size else 0.0
+    if not np.isfinite(scale):  # NaN/inf of entries that ``valid`` masks: scale the rest
+        fin = np.abs(xy[np.isfinite(xy)])
+        scale = float(fin.max()) if fin.size else 0.0
     margin = 1e-6 + 64 * eps * (1.0 + scale)
     modes = None
     if valid is not None and valid.shape[1] == k > 1:

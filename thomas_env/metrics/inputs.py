@@ -234,6 +234,16 @@ class MetricValue:
         return float(self.value[self.valid].mean())
 
 
+def _clear_unforecast(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray) -> None:
+    """Zero, in place, the (K, A, T, 2) positions ``xy`` and (K, A, T) headings ``yaw`` of the
+    agents a prediction did not forecast (``valid`` (A,) False): they "may hold anything",
+    NaN included, and a NaN there would reach the masked means (NaN * 0 is NaN) and the
+    collision check's pruning scale."""
+    if not valid.all():
+        xy[:, ~valid] = 0.0
+        yaw[:, ~valid] = 0.0
+
+
 def build_inputs(
     scenes: Sequence[Scene],
     predictions: Sequence[JointPrediction],
@@ -338,6 +348,7 @@ def build_inputs(
                 dt=dt,
                 min_speed=yaw_min_speed,
             )
+        _clear_unforecast(pred_xy[i, :kk, :a], pred_yaw[i, :kk, :a], pred.valid_agents)
 
     return MetricInputs(
         pred_xy=pred_xy,
@@ -414,6 +425,7 @@ def _single_case(
             dt=scene.dt,
             min_speed=yaw_min_speed,
         ).astype(f64, copy=False)[None]
+    _clear_unforecast(pred_xy[0], pred_yaw[0], prediction.valid_agents)
     ag = scene.agents
     return MetricInputs(
         pred_xy=pred_xy,
