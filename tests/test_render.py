@@ -170,3 +170,15 @@ def test_render_a_history_only_test_case(tmp_path, capsys):
     assert "history only" in capsys.readouterr().err
     frame = np.asarray(Image.open(out).convert("RGB"))
     assert frame.shape[2] == 3 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 10
+
+
+@pytest.mark.parametrize("step", [-1, 40, 2.0, True])
+def test_render_frame_refuses_a_step_outside_the_scene(step):
+    """Step -1 drew the last step without its history (numpy's negative index), 40 was an
+    internal IndexError."""
+    from thomas_env.errors import ConfigError
+    from thomas_env.viz import render_frame
+
+    sc = thomas_env.load_scenes(None, split="val", max_cases=1)[0]
+    with pytest.raises(ConfigError, match=r"is not a step of scene .* \(0 \.\. 39\)"):
+        render_frame(sc, step)

@@ -436,3 +436,32 @@ def test_generate_refuses_to_replace_a_case_file_unasked(tmp_path, capsys):
     assert len(load_scenes(tmp_path, split="train")) == 2
     assert _cli(args + ["--seed", "-1", "--force"]) == 2
     assert "--seed must be >= 0, got -1" in capsys.readouterr().err
+
+
+def test_generate_force_removes_nothing_when_an_option_is_refused(tmp_path, capsys):
+    """--force had deleted the case file before --cases / --signals were checked: a typo
+    left the folder without its data."""
+    args = ["generate", "--scenario", "merge-v0", "--cases", "2", "--out", str(tmp_path)]
+    assert _cli(args) == 0
+    path = tmp_path / "train" / "merge-v0_train.csv"
+    first = path.read_bytes()
+    bad_cases = ["generate", "--scenario", "merge-v0", "--cases", "-2", "--out",
+                 str(tmp_path), "--force", "--gzip"]
+    assert _cli(bad_cases) == 2
+    assert "cases must be >= 0, got -2" in capsys.readouterr().err
+    assert _cli(args + ["--realistic", "--signals", "1.5", "--force"]) == 2
+    capsys.readouterr()
+    assert sorted(p.name for p in (tmp_path / "train").iterdir()) == [path.name]
+    assert path.read_bytes() == first
+
+
+@pytest.mark.parametrize("extra", [["--cases", "2"], ["--seed", "3"], ["--split", "val"],
+                                   ["--gzip"]])
+@pytest.mark.parametrize("whole", ["--default", "--realistic"])
+def test_generate_whole_data_sets_refuse_one_files_options(tmp_path, capsys, whole, extra):
+    """--realistic alone (and --default) ignored --cases and --seed and wrote the whole set
+    (about 25 MB for --realistic)."""
+    assert _cli(["generate", whole, "--out", str(tmp_path), *extra]) == 2
+    err = capsys.readouterr().err
+    assert f"{extra[0]} chooses one scenario's file (with --scenario)" in err
+    assert not any(tmp_path.iterdir())

@@ -26,7 +26,8 @@ workers, so that the peak is that of one process holding everything.
 
 Keys (``--json``): ``device``, ``precision``, ``threads``, ``scenes``, ``workers``,
 ``batch_size``, ``ways`` (name -> ``{scenes_per_s, seconds, data_seconds, data_share, loss}``),
-``losses_equal``, ``memory`` (name -> ``{scenes, steps, peak_mib}``), ``memory_ratio``.
+``losses_equal``, ``speed_ratio`` (each other way's scenes/s over ``memory``'s), ``memory``
+(name -> ``{scenes, steps, peak_mib}``), ``memory_ratio``.
 """
 
 from __future__ import annotations
@@ -153,6 +154,9 @@ def run(quick: bool = False, device: str = "cpu", precision: str = "32",
             out["ways"][name] = _epoch(src, device=str(dev), precision=precision, workers=w)
         losses = [w["loss"] for w in out["ways"].values()]
         out["losses_equal"] = all(x == losses[0] for x in losses)
+        base = out["ways"]["memory"]["scenes_per_s"]
+        out["speed_ratio"] = {name: w["scenes_per_s"] / base
+                              for name, w in out["ways"].items() if name != "memory"}
         sources = {"cache_bundled": f"cache:{full}", "scenes_bundled": "scenes:6000"}
         if quick:
             sources["scenes_bundled"] = "scenes:600"
@@ -182,9 +186,8 @@ def format_result(result: dict) -> str:
     for name, w in result["ways"].items():
         lines.append(f"{name:<16}{w['scenes_per_s']:>10.1f}{w['seconds']:>11.1f}"
                      f"{100 * w['data_share']:>17.1f}%{w['loss']:>10.3f}")
-    base = result["ways"]["memory"]["scenes_per_s"]
-    best = result["ways"]["cache_workers"]["scenes_per_s"]
-    lines += [f"cache with workers / memory: {best / base:.2f}x; losses equal: "
+    lines += [f"cache with workers / memory: {result['speed_ratio']['cache_workers']:.2f}x; "
+              f"losses equal: "
               f"{result['losses_equal']}", "",
               f"{'peak memory':<16}{'scenes':>10}{'steps':>8}{'peak [MiB]':>12}"]
     for name, m in result["memory"].items():

@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
         name: str = typer.Argument(..., help=f"One of: {', '.join(BENCHES)}."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         quick: bool = typer.Option(False, "--quick", help="Smaller sizes (smoke run)."),
-        device: str = device_option(None, what="thomas, train and gpu (default auto)"),
+        device: str = device_option(None, what="loop, thomas, train and gpu (default auto)"),
         precision: str = precision_option(None),
         data: str = typer.Option(
             None, "--data", help="For train: a larger data root or feature cache to compare "

@@ -59,11 +59,15 @@ def register(app: typer.Typer) -> None:
     @app.command("generate")
     def generate(
         scenario: str = typer.Option(None, "--scenario", help="Scenario id (see --list)."),
-        cases: int = typer.Option(100, "--cases", help="Number of cases to generate."),
-        seed: int = typer.Option(0, "--seed", help="Generator seed."),
+        cases: int = typer.Option(None, "--cases", help="With --scenario: number of cases "
+                                  "to generate (default 100)."),
+        seed: int = typer.Option(None, "--seed", help="With --scenario: generator seed "
+                                 "(default 0)."),
         out: Path = typer.Option(None, "--out", help="Output folder (maps/, train/, val/)."),
-        split: str = typer.Option("train", "--split", help="train or val."),
-        gzip_out: bool = typer.Option(False, "--gzip", help="Write the case file as .csv.gz."),
+        split: str = typer.Option(None, "--split", help="With --scenario: train or val "
+                                  "(default train)."),
+        gzip_out: bool = typer.Option(False, "--gzip", help="With --scenario: write the case "
+                                      "file as .csv.gz."),
         default: bool = typer.Option(
             False, "--default", help="Regenerate the bundled default data (all splits)."),
         realistic: bool = typer.Option(
@@ -114,6 +118,16 @@ def register(app: typer.Typer) -> None:
         if variant and scenario is None:
             raise ConfigError("--map N picks a randomised map of one scenario type: give "
                               "--scenario")
+        if scenario is None and (default or realistic):
+            given = [flag for flag, v in (("--cases", cases), ("--seed", seed),
+                                          ("--split", split)) if v is not None]
+            given += ["--gzip"] if gzip_out else []
+            if given:
+                raise ConfigError(
+                    f"{', '.join(given)} choose{'s' if len(given) == 1 else ''} one scenario's "
+                    f"file (with --scenario); {'--default' if default else '--realistic'} "
+                    "alone writes the whole data set with its documented case counts, seeds "
+                    "and files (docs/data.md)")
         if realistic and scenario is None:
             if default:
                 raise ConfigError("--default is the bundled data; --realistic alone writes the "
@@ -139,6 +153,9 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError("give --scenario NAME (see --list) or --default")
             if out is None:
                 raise ConfigError("give --out DIR for the generated files")
+            cases = 100 if cases is None else cases
+            seed = 0 if seed is None else seed
+            split = "train" if split is None else split
             if seed < 0:
                 raise ConfigError(f"--seed must be >= 0, got {seed}")
             name = scenarios.scenario_config(scenario, variant).scenario_id
@@ -147,8 +164,6 @@ def register(app: typer.Typer) -> None:
             if there and not force:
                 raise ConfigError(f"--out {out}: already holds {there[0]}; pass --force to "
                                   "replace it, or choose another folder")
-            for p in there:  # --force: the other compression's twin would be read too
-                p.unlink()
             _stderr(f"generating {cases} {split} cases of {name} (seed {seed}) in {out}")
 
             show = _Progress()
@@ -156,6 +171,12 @@ def register(app: typer.Typer) -> None:
                 scenario, cases, seed, out, split=split, compress=gzip_out,
                 progress=lambda done, total: show(name, done, total), realistic=realistic,
                 variant=variant, signals=signals, speed_wander=speed_wander)
+            # --force: the new file has replaced its namesake; the other compression's twin,
+            # which would be read too, goes only now (a refused option removes nothing)
+            written = sf.case_file_path(out, name, split, gzip_out)
+            for p in there:
+                if p != written:
+                    p.unlink()
         seconds = time.perf_counter() - t0
         summary = {
             "files": files,

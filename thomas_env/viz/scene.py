@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from thomas_env.datatypes import HISTORY_STEPS, NUM_MODES, JointPrediction, Scene
+from thomas_env.errors import ConfigError
 
 BACKGROUND_COLOUR = "#9e9e9e"
 CONTROLLED_COLOUR = "#4fc3f7"
@@ -184,7 +185,15 @@ def draw_scene(
         collisions: mark collisions between predicted agents (red crosses).
         legend: the legend of modes (with probabilities), future, agents and collisions.
         scale_bar: a scale bar in the lower left corner.
+
+    Raises:
+        ConfigError: ``step`` is not one of the scene's steps ``0 .. num_steps - 1``.
     """
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or \
+            not 0 <= int(step) < scene.num_steps:
+        raise ConfigError(f"step {step!r} is not a step of scene {scene.scene_id!r} "
+                          f"(0 .. {scene.num_steps - 1})")
+    step = int(step)
     import matplotlib.colors as mcolors
     from matplotlib.collections import LineCollection, PolyCollection
     from matplotlib.lines import Line2D
