@@ -361,3 +361,9 @@ def test_a_file_without_scenes_is_skipped_as_in_a_whole_folder_load(tmp_path):
                       progress=False, workers=1)
     assert got["scenes"] == len(whole) > 0
     assert FeatureCache(tmp_path / "c").scene_ids == [s.scene_id for s in whole]
+
+
+def test_bench_train_checks_its_data_before_any_work(capsys, tmp_path):
+    code, out, err = _run(capsys, "bench", "train", "--quick", "--device", "cpu", "--data",
+                          str(tmp_path / "missing"))
+    assert code == 2 and "no such file or folder" in err and "caching" not in err

@@ -76,7 +76,11 @@ def test_render_cli_with_heatmap_and_bad_agent(roundabout, tmp_path, capsys):
     assert out.read_bytes()[:4] == b"\x89PNG"
     assert main(["render", "--case", str(i), "--predictor", "thomas-v0", "--heatmap",
                  "nobody", "--out", str(out)]) == 2
-    assert "no agent 'nobody'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no agent 'nobody'" in err
+    # the list of agents ends with "..." only when it is cut
+    listed = err.split("(agents: ")[1].split(")")[0]
+    assert listed.endswith("more") or not listed.endswith("...")
     assert main(["render", "--case", str(i), "--predictor", "constant-velocity-v0",
                  "--heatmap", "3", "--out", str(out)]) == 2
     assert "has no heatmap" in capsys.readouterr().err

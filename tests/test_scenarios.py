@@ -465,3 +465,10 @@ def test_generate_whole_data_sets_refuse_one_files_options(tmp_path, capsys, who
     err = capsys.readouterr().err
     assert f"{extra[0]} chooses one scenario's file (with --scenario)" in err
     assert not any(tmp_path.iterdir())
+
+
+def test_generate_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys):
+    f = tmp_path / "notadir"
+    f.write_text("x")
+    assert _cli(["generate", "--scenario", "merge-v0", "--cases", "2", "--out", str(f)]) == 2
+    assert f"--out {f}: is a file, not a folder" in capsys.readouterr().err

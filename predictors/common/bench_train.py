@@ -40,6 +40,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from thomas_env.errors import ConfigError
+
 #: steps of the memory runs
 MEMORY_STEPS = 40
 
@@ -125,6 +127,8 @@ def run(quick: bool = False, device: str = "cpu", precision: str = "32",
     from predictors.thomas.train import feature_config
     from thomas_env.data import load_scenes
 
+    if data is not None and not Path(data).exists():
+        raise ConfigError(f"--data {data}: no such file or folder")  # before minutes of work
     dev = resolve_device(device)
     precision = check_precision(precision, dev)
     n = 48 if quick else 512

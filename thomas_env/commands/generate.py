@@ -110,6 +110,8 @@ def register(app: typer.Typer) -> None:
         from scenarios import files as sf
 
         t0 = time.perf_counter()
+        if out is not None and out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {out}: is a file, not a folder")
         if signals and not realistic:
             raise ConfigError("--signals is part of the realistic traffic: add --realistic")
         if speed_wander and not realistic:

@@ -35,8 +35,10 @@ def _heatmap(env, agent: str):
         raise ConfigError(f"--heatmap: predictor {getattr(env.predictor, 'name', '?')} has no "
                           "heatmap (THOMAS-family predictors have one)")
     if agent not in env._index:
+        ids = list(env._index)
+        more = f" and {len(ids) - 12} more" if len(ids) > 12 else ""
         raise ConfigError(f"--heatmap: no agent {agent!r} in {env.scene.scene_id} (agents: "
-                          f"{', '.join(list(env._index)[:12])} ...)")
+                          f"{', '.join(ids[:12])}{more})")
     i = env._index[agent]
     out = dict(fn(core.snapshot(env.sim_state), i))
     out["agent"] = i
