@@ -227,3 +227,33 @@ def test_collision_side_without_the_egos_log_has_no_lag():
              "collisions": {"front": 2, "side": 0, "rear": 0, "unknown": 0},
              "lag_at_collision_m": [None, 1.5]}]
     assert summarise(runs, ["none"])["none"]["lag_at_collision_m"] == 1.5
+
+
+def test_longitudinal_control_takes_the_curvature_from_the_log():
+    from thomas_env.errors import ConfigError
+    from thomas_env.studies.rl import LongitudinalOnly, StudyConfig, _cases, _env
+
+    cfg = StudyConfig(control="longitudinal")
+    env = _env(_cases("val", cfg.scenarios, 2), "none", cfg, 0)
+    assert isinstance(env, LongitudinalOnly) and env.action_space.shape == (1,)
+    env.reset(seed=0)
+    expert = env.unwrapped.expert_action()
+    full = env.action(np.array([0.25], np.float32))
+    assert full.shape == (2,) and full[0] == np.float32(0.25) and full[1] == expert[1]
+    env.step(np.array([0.25], np.float32))
+    with pytest.raises(ConfigError, match="control must be one of full, longitudinal"):
+        StudyConfig(control="lateral")
+
+
+def test_longitudinal_study_runs_and_keeps_the_full_reference():
+    pytest.importorskip("stable_baselines3")
+    import torch
+
+    from thomas_env.studies.rl import StudyConfig, run_study, study_markdown
+
+    torch.set_num_threads(1)
+    cfg = StudyConfig(steps=64, seeds=1, eval_cases=2, train_cases=3, n_steps=32,
+                      batch_size=16, n_epochs=1, conditions=("none",), control="longitudinal")
+    res = run_study(cfg, progress=False)
+    assert res["runs"][0]["episodes"] == 2 and res["reference"]["episodes"] == 2
+    assert "the curvature follows the log" in study_markdown(res)

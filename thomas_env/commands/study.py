@@ -38,6 +38,9 @@ def register(app: typer.Typer) -> None:
         normalize_obs: bool = typer.Option(
             False, "--normalize-obs", help="Standardise the observations (SB3 VecNormalize; "
             "statistics frozen for the evaluation)."),
+        control: str = typer.Option(
+            "full", "--control", help="What PPO controls: full (acceleration and curvature) "
+            "or longitudinal (acceleration; the curvature follows the log)."),
         out: Path = typer.Option(None, "--out", help="Write the table, JSON and plot here."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     ) -> None:
@@ -63,7 +66,7 @@ def register(app: typer.Typer) -> None:
                           train_cases=train_cases, predictor=predictor,
                           conditions=tuple(condition) or CONDITIONS, background=background,
                           modes=modes, prediction_steps=prediction_steps,
-                          normalize_obs=normalize_obs)
+                          normalize_obs=normalize_obs, control=control)
         res = run_study(cfg)
         if out is not None:
             res["files"] = write_study(res, out)

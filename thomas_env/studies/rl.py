@@ -50,6 +50,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 
 from thomas_env.errors import ConfigError
@@ -58,6 +59,9 @@ from thomas_env.evaluation.seeds import t95, t_interval
 CONDITIONS = ("none", "predictions", "ground_truth")
 #: the backgrounds the study can put around the ego (``EnvConfig.background``)
 BACKGROUNDS = ("log", "idm")
+#: what PPO controls (``StudyConfig.control``)
+CONTROLS = ("full", "longitudinal")
+LONGITUDINAL_NOTE = ", PPO gives the acceleration only (the curvature follows the log)"
 #: the action bounds of a car, not of the log replay: the env's defaults (curvature up to
 #: 1 /m, 10 m/s^2, wide enough to replay any logged track) let an untrained Gaussian policy
 #: turn at a 1 m radius at speed and leave the road within 3 steps; measured on 10,000 PPO
@@ -92,6 +96,10 @@ class StudyConfig:
         modes, prediction_steps: of the observation's prediction block (its
             ``ObservationConfig.num_modes`` and ``prediction_steps``), the same in every
             condition: ``modes x (1 + 8) x prediction_steps x 2`` numbers, 1,620 by default.
+        control: ``"full"``: PPO gives both actions, acceleration and curvature;
+            ``"longitudinal"``: PPO gives the acceleration only and the curvature is the
+            log's (:class:`LongitudinalOnly`), so the ego keeps to its logged path's shape
+            and the policy only chooses when to go, brake or yield.
         normalize_obs: train on observations standardised by SB3's ``VecNormalize`` (running
             mean and std of every entry, clipped at 10; rewards left as they are), and
             evaluate with the statistics frozen at the end of training. Off: the raw
@@ -114,6 +122,7 @@ class StudyConfig:
     modes: int = 3
     prediction_steps: int = 30
     normalize_obs: bool = False
+    control: str = "full"
 
     def __post_init__(self) -> None:
         for name in ("steps", "seeds", "train_cases", "eval_cases", "n_steps", "batch_size",
@@ -125,6 +134,9 @@ class StudyConfig:
         if bad or not self.conditions:
             raise ConfigError(f"rl-study: conditions must be among {', '.join(CONDITIONS)}, "
                               f"got {list(self.conditions)}")
+        if self.control not in CONTROLS:
+            raise ConfigError(f"rl-study: control must be one of {', '.join(CONTROLS)}, got "
+                              f"{self.control!r}")
         if self.background not in BACKGROUNDS:
             raise ConfigError(f"rl-study: background must be one of {', '.join(BACKGROUNDS)}, "
                               f"got {self.background!r}")
@@ -145,11 +157,29 @@ def _env(scenes, condition: str, cfg: StudyConfig, seed: int):
 
     predictor = {"none": None, "predictions": cfg.predictor,
                  "ground_truth": LogOracle(scenes)}[condition]
-    return thomas_env.single_agent_env(
+    env = thomas_env.single_agent_env(
         scenes=scenes, predictor=predictor, shuffle=True, threads=1,
         dynamics=dict(RL_DYNAMICS), scoring={"enabled": False}, background=cfg.background,
         observation={"self_prediction": False, "num_modes": cfg.modes,
                      "prediction_steps": cfg.prediction_steps})
+    return LongitudinalOnly(env) if cfg.control == "longitudinal" else env
+
+
+class LongitudinalOnly(gymnasium.ActionWrapper):
+    """The ego's acceleration from the policy, its curvature from the log: each step the
+    curvature of the env's ``expert_action`` (the one that brings the ego to its logged next
+    position), so the ego keeps to the shape of its logged path at whatever speed the policy
+    drives. The action space is the acceleration's alone, ``(1,)``, in the env's units."""
+
+    def __init__(self, env) -> None:
+        super().__init__(env)
+        box = env.action_space
+        self.action_space = gymnasium.spaces.Box(box.low[:1], box.high[:1], dtype=box.dtype)
+
+    def action(self, action):
+        full = np.array(self.env.unwrapped.expert_action(), dtype=self.env.action_space.dtype)
+        full[0] = np.asarray(action, dtype=full.dtype).reshape(-1)[0]
+        return full
 
 
 #: where the other agent is, seen from the ego at the collision: its centre's bearing in the
@@ -198,10 +228,11 @@ def evaluate_policy(model, env, episodes: int) -> dict:
     coll, prog, rets = [], [], []
     sides = dict.fromkeys((*COLLISION_SIDES, "unknown"), 0)
     lags = []
+    base = env.unwrapped  # the SingleAgentEnv under any action wrapper
     for i in range(episodes):
         obs, _ = env.reset(options={"scene": i})
-        st = env.par_env.sim_state
-        me = env.par_env._index[env.agent]
+        st = base.par_env.sim_state
+        me = base.par_env._index[base.agent]
         s0 = float(st.path_s[me])
         t0 = st.t
         ret, hit = 0.0, False
@@ -210,14 +241,14 @@ def evaluate_policy(model, env, episodes: int) -> dict:
             obs, r, term, trunc, info = env.step(act)
             ret += float(r)
             if info.get("collided") and not hit:
-                side, lag = collision_side(env.par_env.sim_state, me)
+                side, lag = collision_side(base.par_env.sim_state, me)
                 sides[side] += 1
                 lags.append(lag)
             hit = hit or bool(info.get("collided"))
             if term or trunc:
                 break
-        st = env.par_env.sim_state
-        scene = env.par_env.scene
+        st = base.par_env.sim_state
+        scene = base.par_env.scene
         t1 = min(st.t, scene.num_steps - 1)
         logged = float(np.nansum(np.hypot(np.diff(scene.trajectory.x[me, t0: t1 + 1]),
                                           np.diff(scene.trajectory.y[me, t0: t1 + 1]))))
@@ -266,7 +297,7 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict:
     train = _cases("train", cfg.scenarios, cfg.train_cases)
     val = _cases("val", cfg.scenarios, cfg.eval_cases)
     t_start = time.perf_counter()
-    ref_env = _env(val, "none", cfg, 0)
+    ref_env = _env(val, "none", cfg, 0).unwrapped  # both actions: the log's own driving
     reference = evaluate_policy(ExpertPolicy(ref_env), ref_env, len(val))
     note(f"rl-study: reference (the log's actions): collision {reference['collision_rate']:.3f}"
          f", progress {reference['progress']:.3f}, return {reference['return']:.2f}")
@@ -369,6 +400,7 @@ def study_markdown(res: dict) -> str:
              f"{', '.join(c['scenarios'])}, {others}, prediction block of {c.get('modes', 3)} "
              f"mode(s) x {c.get('prediction_steps', 30)} steps"
              f"{', observations standardised (VecNormalize)' if c.get('normalize_obs') else ''}"
+             f"{LONGITUDINAL_NOTE if c.get('control') == 'longitudinal' else ''}"
              f"; mean over seeds [95 % interval, a rate's "
              f"cut to 0-100 %, route progress at its cap {PROGRESS_CAP}].", "",
              "| observation | collision rate [%] | route progress | return |",
@@ -467,6 +499,7 @@ def write_study(res: dict, out: str | Path) -> dict[str, str]:
             "plot": str(png)}
 
 
-__all__ = ["BACKGROUNDS", "COLLISION_SIDES", "CONDITIONS", "ExpertPolicy", "StudyConfig",
+__all__ = ["BACKGROUNDS", "COLLISION_SIDES", "CONDITIONS", "CONTROLS", "ExpertPolicy",
+           "LongitudinalOnly", "StudyConfig",
            "collision_side", "difference_interval", "evaluate_policy", "run_study",
            "study_markdown", "study_plot", "write_study"]
