@@ -165,6 +165,10 @@ def test_study_prediction_block_size_is_an_option():
     obs, _ = env.reset(seed=0)
     assert obs["predictions"].shape == (1, 9, 10, 2)
     assert obs["prediction_probabilities"].shape == (1,)
+    from thomas_env.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="prediction_steps must be <= 30"):
+        StudyConfig(prediction_steps=40)
 
 
 def test_normalized_study_evaluates_with_the_frozen_training_statistics():

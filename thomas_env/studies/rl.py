@@ -53,6 +53,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
+from thomas_env.datatypes import FUTURE_STEPS
 from thomas_env.errors import ConfigError
 from thomas_env.evaluation.seeds import t95, t_interval
 
@@ -134,6 +135,9 @@ class StudyConfig:
         if bad or not self.conditions:
             raise ConfigError(f"rl-study: conditions must be among {', '.join(CONDITIONS)}, "
                               f"got {list(self.conditions)}")
+        if self.prediction_steps > FUTURE_STEPS:
+            raise ConfigError(f"rl-study: prediction_steps must be <= {FUTURE_STEPS} (the "
+                              f"predictions' horizon), got {self.prediction_steps}")
         if self.control not in CONTROLS:
             raise ConfigError(f"rl-study: control must be one of {', '.join(CONTROLS)}, got "
                               f"{self.control!r}")
