@@ -186,3 +186,22 @@ def test_render_frame_refuses_a_step_outside_the_scene(step):
     sc = thomas_env.load_scenes(None, split="val", max_cases=1)[0]
     with pytest.raises(ConfigError, match=r"is not a step of scene .* \(0 \.\. 39\)"):
         render_frame(sc, step)
+
+
+def test_heatmap_of_the_learned_samplers_is_their_backbones(roundabout, tmp_path, capsys):
+    """--heatmap refused heatmap-learned-*, whose endpoints are drawn from THOMAS's heatmap."""
+    from thomas_env.datatypes import Snapshot
+
+    i, sc = roundabout
+    learned = thomas_env.make_predictor("heatmap-learned-marginal-v0")
+    snap = Snapshot.from_scene(sc)
+    got = learned.heatmap(snap, 3)
+    want = learned.model.thomas  # the frozen backbone
+    from predictors.thomas.predictor import ThomasPredictor
+
+    ref = ThomasPredictor(model=want).heatmap(snap, 3)
+    assert all(np.array_equal(got[k], ref[k]) for k in ("xy", "value", "size"))
+    out = tmp_path / "h.png"
+    assert main(["render", "--case", str(i), "--predictor", "heatmap-learned-joint-v0",
+                 "--heatmap", "3", "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["frames"] == 1

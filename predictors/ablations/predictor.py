@@ -68,7 +68,22 @@ class ScalarJointPredictor(_ObjectivePredictor):
     objective = "joint"
 
 
-class HeatmapLearnedMarginalPredictor(_ObjectivePredictor):
+class _BackboneHeatmap:
+    """``heatmap(snapshot, agent)`` of the frozen THOMAS backbone whose heatmap the learned
+    sampler draws its endpoints from (``thomas-env render --heatmap``, as for thomas-v0)."""
+
+    def heatmap(self, snapshot, agent: int) -> dict:
+        """:meth:`predictors.thomas.predictor.ThomasPredictor.heatmap` of ``self.model.thomas``
+        (same arguments and returns)."""
+        from predictors.thomas.predictor import ThomasPredictor
+
+        backbone = ThomasPredictor(model=self.model.thomas,
+                                   precision=getattr(self, "precision", None))
+        backbone.name = self.name
+        return backbone.heatmap(snapshot, agent)
+
+
+class HeatmapLearnedMarginalPredictor(_BackboneHeatmap, _ObjectivePredictor):
     """THOMAS heatmap + learned sampling trained with the marginal loss."""
 
     model_cls = LearnedSamplingModel
@@ -78,7 +93,7 @@ class HeatmapLearnedMarginalPredictor(_ObjectivePredictor):
     objective = "marginal"
 
 
-class HeatmapLearnedJointPredictor(_ObjectivePredictor):
+class HeatmapLearnedJointPredictor(_BackboneHeatmap, _ObjectivePredictor):
     """THOMAS heatmap + learned sampling trained with the joint loss."""
 
     model_cls = LearnedSamplingModel
