@@ -156,9 +156,11 @@ class PredictorSpec:
         except ImportError as e:
             raise ConfigError(f"cannot import {mod_name!r} for predictor {self.id!r}: {e}") from e
         try:
-            return getattr(mod, attr)
+            factory = getattr(mod, attr)
         except AttributeError as e:
             raise ConfigError(f"{mod_name!r} has no attribute {attr!r} ({self.id!r})") from e
+        _check_factory(self.id, factory, named=self.entry_point)
+        return factory
 
     def to_dict(self) -> dict:
         """JSON-able record (``thomas-env list --json``): ``id``, ``description``,
@@ -307,11 +309,8 @@ def register_predictor(
     if not _ID_RE.match(id):
         raise ConfigError(f"predictor id {id!r} must look like 'name-v0' (versioned)")
     old = registry.get(id)
-    if not callable(entry_point) and not isinstance(entry_point, str):
-        raise ConfigError(
-            f"entry point of {id!r} is a {type(entry_point).__name__} instance: pass the class "
-            "or a factory (entry_point=lambda: obj) or a 'module:attr' string, not an object")
-    _refuse_plain_function(id, entry_point)
+    if not isinstance(entry_point, str):  # a string is checked when first loaded
+        _check_factory(id, entry_point)
     if trainer is not None and ":" not in str(trainer):
         raise ConfigError(f"trainer {trainer!r} of {id!r} must be 'module:function'")
     if isinstance(tables, str):
@@ -337,12 +336,19 @@ def register_predictor(
                                  checkpoint=checkpoint, tables=tables or ())
 
 
-def _refuse_plain_function(id: str, entry_point) -> None:
-    """:class:`ConfigError` for a bare ``snapshot -> JointPrediction`` function given (or
-    imported from a ``"module:attr"`` string) as an entry point: it would be called as a
-    factory with keyword arguments and fail with a ``TypeError``."""
-    if callable(entry_point) and not isinstance(entry_point, type) and _is_plain_function(
-            entry_point):
+def _check_factory(id: str, entry_point, *, named: str | None = None) -> None:
+    """:class:`ConfigError` unless ``entry_point`` (given, or imported from the
+    ``"module:attr"`` string ``named``) is a predictor class or factory: not an object that
+    cannot be called, and not a bare ``snapshot -> JointPrediction`` function, which would be
+    called as a factory with keyword arguments and fail with a ``TypeError``."""
+    if not callable(entry_point):
+        if named is not None:
+            raise ConfigError(f"entry point {named!r} of {id!r} is a "
+                              f"{type(entry_point).__name__}, not a Predictor class or factory")
+        raise ConfigError(
+            f"entry point of {id!r} is a {type(entry_point).__name__} instance: pass the class "
+            "or a factory (entry_point=lambda: obj) or a 'module:attr' string, not an object")
+    if not isinstance(entry_point, type) and _is_plain_function(entry_point):
         raise ConfigError(
             f"entry point of {id!r} is a function {getattr(entry_point, '__name__', '')!r}, "
             "not a predictor factory: wrap a snapshot -> JointPrediction function with "
@@ -455,11 +461,6 @@ def make_predictor(id: str, **kwargs) -> Predictor:
     """Instantiate the predictor registered as ``id`` with ``kwargs`` over its defaults."""
     spec = predictor_spec(id)
     ctor = spec.load()
-    if isinstance(spec.entry_point, str):  # a 'module:attr' string names what it names
-        if not callable(ctor):
-            raise ConfigError(f"entry point {spec.entry_point!r} of {id!r} is a "
-                              f"{type(ctor).__name__}, not a Predictor class or factory")
-        _refuse_plain_function(id, ctor)
     obj = ctor(**{**spec.kwargs, **kwargs})
     if not isinstance(obj, Predictor):
         if callable(obj) and not hasattr(obj, "predict"):
