@@ -80,7 +80,12 @@ def t_interval(values: Sequence[float], bounds: tuple[float, float] | None = Non
     if n < 2:
         return {"mean": mean, "low": mean, "high": mean, "n": n}
     half = t95(n - 1) * float(v.std(ddof=1)) / math.sqrt(n)
-    out = {"mean": mean, "low": mean - half, "high": mean + half, "n": n}
+    return cut_interval({"mean": mean, "low": mean - half, "high": mean + half, "n": n}, bounds)
+
+
+def cut_interval(out: dict, bounds: tuple[float, float] | None) -> dict:
+    """``out`` (an interval's ``low`` / ``high``) cut to ``bounds`` in place, with
+    ``"clipped": True`` where that changed it (see :func:`t_interval`); returns ``out``."""
     if bounds is not None:
         lo, hi = max(out["low"], bounds[0]), min(out["high"], bounds[1])
         if (lo, hi) != (out["low"], out["high"]):

@@ -55,7 +55,7 @@ import numpy as np
 
 from thomas_env.datatypes import FUTURE_STEPS
 from thomas_env.errors import ConfigError
-from thomas_env.evaluation.seeds import t95, t_interval
+from thomas_env.evaluation.seeds import cut_interval, t95, t_interval
 
 CONDITIONS = ("none", "predictions", "ground_truth")
 #: the backgrounds the study can put around the ego (``EnvConfig.background``)
@@ -357,12 +357,14 @@ def difference_interval(a, b, bounds: tuple[float, float] | None = None) -> dict
         return {"mean": d, "low": d, "high": d}
     df = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
     half = t95(max(1, int(np.floor(df + 1e-9)))) * se  # 3.9999999 is 4
-    out = {"mean": d, "low": d - half, "high": d + half}
-    if bounds is not None:
-        lo, hi = max(out["low"], bounds[0]), min(out["high"], bounds[1])
-        if (lo, hi) != (out["low"], out["high"]):
-            out.update(low=lo, high=hi, clipped=True)
-    return out
+    return cut_interval({"mean": d, "low": d - half, "high": d + half}, bounds)
+
+
+def _median_lag(lags: list) -> float | None:
+    """The median of the known lags [m] (None entries: the log had no position), None if
+    there are none."""
+    known = [x for x in lags if x is not None]
+    return float(np.median(known)) if known else None
 
 
 def summarise(runs: list[dict], conditions) -> dict:
@@ -376,9 +378,9 @@ def summarise(runs: list[dict], conditions) -> dict:
                               for m, bounds in FIGURE_BOUNDS.items()}
         sides = {k: sum(r.get("collisions", {}).get(k, 0) for r in rs)
                  for k in (*COLLISION_SIDES, "unknown")}
-        lags = [x for r in rs for x in r.get("lag_at_collision_m", []) if x is not None]
         summary[condition]["collisions"] = sides
-        summary[condition]["lag_at_collision_m"] = float(np.median(lags)) if lags else None
+        summary[condition]["lag_at_collision_m"] = _median_lag(
+            [x for r in rs for x in r.get("lag_at_collision_m", [])])
     base = [r for r in runs if r["condition"] == "none"]
     for condition in conditions:
         if condition == "none" or not base:
@@ -444,9 +446,8 @@ def study_markdown(res: dict) -> str:
     rows = [(names[cond], s["collisions"], s["lag_at_collision_m"])
             for cond, s in res["summary"].items() if "collisions" in s]
     if ref is not None and "collisions" in ref:
-        lags = [x for x in ref["lag_at_collision_m"] if x is not None]
         rows.append(("reference: the log's own actions", ref["collisions"],
-                     float(np.median(lags)) if lags else None))
+                     _median_lag(ref["lag_at_collision_m"])))
     for name, sides, lag in rows:
         lines.append(f"| {name} | {sides['front']} | {sides['side']} | {sides['rear']} | "
                      f"{'-' if lag is None else f'{lag:.1f}'} |")
